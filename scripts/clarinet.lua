@@ -14,21 +14,34 @@ p.position("r_wrist", { name = "rhand", priority = 2 })
 p.orientation("skullbase", { name = "head_orientation", priority = 2, tolerance = 0.01 })
 
 -- 3. Balance.
-p.center_of_mass({ "l_heel", "r_heel", "l_toe_tip", "r_toe_tip" }, { name = "balance", priority = 3, margin = 0.02 })
+local support = { "l_heel", "r_heel", "l_toe_tip", "r_toe_tip" }
+if not p.has_joint("l_heel") then
+  support = { "l_ankle", "r_ankle", "l_metatarsophalangeal", "r_metatarsophalangeal" }
+end
+p.center_of_mass(support, { name = "balance", priority = 3, margin = 0.02 })
 
--- 4. Body markers.
-p.position("skullbase", { name = "head", priority = 4, offset = p.vec3(0.075, 0.03, 0.06), goal = p.sensor("HEAD"), ramp = 0.2, tolerance = 0.002 })
-p.position("r_shoulder", { name = "shoulder", priority = 4, offset = p.vec3(0.0, 0.0, 0.04), goal = p.sensor("RSHO"), ramp = 0.2, tolerance = 0.002 })
-p.position("r_hip", { name = "hip", priority = 4, offset = p.vec3(0.06, 0.0, 0.0), goal = p.sensor("RHIP"), ramp = 0.2, tolerance = 0.002 })
-p.position("r_knee", { name = "knee", priority = 4, offset = p.vec3(0.05, 0.0, 0.0), goal = p.sensor("RKNE"), ramp = 0.2, tolerance = 0.002 })
+-- 4. Body markers (offsets and playing posture for the default humanoid; joint centres and the
+-- rest pose on other skeletons, as in clarinet.rhai).
+local humanoid = p.has_joint("l_heel") and p.joint_dofs("l_elbow") == 2
+local function offset(x, y, z)
+  if humanoid then return p.vec3(x, y, z) else return p.vec3(0.0, 0.0, 0.0) end
+end
+p.position("skullbase", { name = "head", priority = 4, offset = offset(0.075, 0.03, 0.06), goal = p.sensor("HEAD"), ramp = 0.2, tolerance = 0.002 })
+p.position("r_shoulder", { name = "shoulder", priority = 4, offset = offset(0.0, 0.0, 0.04), goal = p.sensor("RSHO"), ramp = 0.2, tolerance = 0.002 })
+p.position("r_hip", { name = "hip", priority = 4, offset = offset(0.06, 0.0, 0.0), goal = p.sensor("RHIP"), ramp = 0.2, tolerance = 0.002 })
+p.position("r_knee", { name = "knee", priority = 4, offset = offset(0.05, 0.0, 0.0), goal = p.sensor("RKNE"), ramp = 0.2, tolerance = 0.002 })
 
 -- Below all: the playing posture.
-p.posture({
-  l_knee = { p.rad(-12.0) }, r_knee = { p.rad(-12.0) },
-  l_hip = { p.rad(6.0), 0.0, 0.0 }, r_hip = { p.rad(6.0), 0.0, 0.0 },
-  l_shoulder = { p.rad(30.0), p.rad(17.0), 0.0 }, r_shoulder = { p.rad(30.0), p.rad(-17.0), 0.0 },
-  l_elbow = { p.rad(90.0), 0.0 }, r_elbow = { p.rad(90.0), 0.0 },
-}, 0.05)
+if humanoid then
+  p.posture({
+    l_knee = { p.rad(-12.0) }, r_knee = { p.rad(-12.0) },
+    l_hip = { p.rad(6.0), 0.0, 0.0 }, r_hip = { p.rad(6.0), 0.0, 0.0 },
+    l_shoulder = { p.rad(30.0), p.rad(17.0), 0.0 }, r_shoulder = { p.rad(30.0), p.rad(-17.0), 0.0 },
+    l_elbow = { p.rad(90.0), 0.0 }, r_elbow = { p.rad(90.0), 0.0 },
+  }, 0.05)
+else
+  p.posture("rest", 0.05)
+end
 
 function on_frame(frame)
   local top = frame:sensor("CLAR_TOP")

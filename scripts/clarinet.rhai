@@ -25,25 +25,45 @@ position("l_wrist", #{ name: "lhand", priority: 2 });
 position("r_wrist", #{ name: "rhand", priority: 2 });
 orientation("skullbase", #{ name: "head_orientation", priority: 2, tolerance: 0.01 });
 
-// 3. Balance: the centre of mass over the support polygon of heels and toes, 2 cm inside its edge.
-center_of_mass(["l_heel", "r_heel", "l_toe_tip", "r_toe_tip"], #{ name: "balance", priority: 3, margin: 0.02 });
+// 3. Balance: the centre of mass over the support polygon of the feet, 2 cm inside its edge: heels
+//    and toe tips on the default humanoid; on imported skeletons, which have no heel joint (CMU, game
+//    rigs), the ankles and the balls of the feet.
+let support = if has_joint("l_heel") {
+    ["l_heel", "r_heel", "l_toe_tip", "r_toe_tip"]
+} else {
+    ["l_ankle", "r_ankle", "l_metatarsophalangeal", "r_metatarsophalangeal"]
+};
+center_of_mass(support, #{ name: "balance", priority: 3, margin: 0.02 });
 
 // 4. Body markers, each at its offset on the segment that carries it, following its sensor. A
 //    constraint whose marker is occluded fades out over 0.2 s and back in when the marker returns.
 //    Tolerance 2 mm: about twice the markers' noise, below which chasing the goal is chasing noise.
-position("skullbase", #{ name: "head", priority: 4, offset: vec3(0.075, 0.03, 0.06), goal: sensor("HEAD"), ramp: 0.2, tolerance: 0.002 });
-position("r_shoulder", #{ name: "shoulder", priority: 4, offset: vec3(0.0, 0.0, 0.04), goal: sensor("RSHO"), ramp: 0.2, tolerance: 0.002 });
-position("r_hip", #{ name: "hip", priority: 4, offset: vec3(0.06, 0.0, 0.0), goal: sensor("RHIP"), ramp: 0.2, tolerance: 0.002 });
-position("r_knee", #{ name: "knee", priority: 4, offset: vec3(0.05, 0.0, 0.0), goal: sensor("RKNE"), ramp: 0.2, tolerance: 0.002 });
+//    The offsets and the playing posture below are written in the default humanoid's joint frames
+//    and degrees of freedom. On another skeleton (imported, reached through the H-Anim aliases) the
+//    markers are taken at the joint centres and the attraction goes to that skeleton's rest pose:
+//    run `primo calibrate` to measure real offsets for it.
+let humanoid = has_joint("l_heel") && joint_dofs("l_elbow") == 2;
+let head_offset = if humanoid { vec3(0.075, 0.03, 0.06) } else { vec3(0.0, 0.0, 0.0) };
+let shoulder_offset = if humanoid { vec3(0.0, 0.0, 0.04) } else { vec3(0.0, 0.0, 0.0) };
+let hip_offset = if humanoid { vec3(0.06, 0.0, 0.0) } else { vec3(0.0, 0.0, 0.0) };
+let knee_offset = if humanoid { vec3(0.05, 0.0, 0.0) } else { vec3(0.0, 0.0, 0.0) };
+position("skullbase", #{ name: "head", priority: 4, offset: head_offset, goal: sensor("HEAD"), ramp: 0.2, tolerance: 0.002 });
+position("r_shoulder", #{ name: "shoulder", priority: 4, offset: shoulder_offset, goal: sensor("RSHO"), ramp: 0.2, tolerance: 0.002 });
+position("r_hip", #{ name: "hip", priority: 4, offset: hip_offset, goal: sensor("RHIP"), ramp: 0.2, tolerance: 0.002 });
+position("r_knee", #{ name: "knee", priority: 4, offset: knee_offset, goal: sensor("RKNE"), ramp: 0.2, tolerance: 0.002 });
 
 // Below all: the playing posture. Signs of the humanoid: +x rotation swings a hanging segment
 // forward, knee flexion is negative, +y rotation swings to the performer's left.
-posture(#{
-    l_knee: [rad(-12.0)], r_knee: [rad(-12.0)],
-    l_hip: [rad(6.0), 0.0, 0.0], r_hip: [rad(6.0), 0.0, 0.0],
-    l_shoulder: [rad(30.0), rad(17.0), 0.0], r_shoulder: [rad(30.0), rad(-17.0), 0.0],
-    l_elbow: [rad(90.0), 0.0], r_elbow: [rad(90.0), 0.0],
-}, 0.05);
+if humanoid {
+    posture(#{
+        l_knee: [rad(-12.0)], r_knee: [rad(-12.0)],
+        l_hip: [rad(6.0), 0.0, 0.0], r_hip: [rad(6.0), 0.0, 0.0],
+        l_shoulder: [rad(30.0), rad(17.0), 0.0], r_shoulder: [rad(30.0), rad(-17.0), 0.0],
+        l_elbow: [rad(90.0), 0.0], r_elbow: [rad(90.0), 0.0],
+    }, 0.05);
+} else {
+    posture("rest", 0.05);
+}
 
 // Every frame: the hands' and the head's goals from the instrument's two markers. When either marker
 // is occluded the goals keep their last values.

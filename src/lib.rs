@@ -10,8 +10,10 @@
 //! - [`tasks`]: the constraints and the [`tasks::TaskSet`] with generational handles.
 //! - [`solver`]: the strict-priority solver of Baerlocher & Boulic (2004) and a one-level baseline.
 //! - [`recordings`]: C3D, TRC, BVH, ASF/AMC and CSV readers and writers.
+//! - [`calibrate`]: marker offsets and segment scales from a calibration trial.
 
 pub mod bench;
+pub mod calibrate;
 pub mod cli;
 pub mod devices;
 pub mod eval;
@@ -26,6 +28,7 @@ pub mod sinks;
 pub mod skeleton;
 pub mod solver;
 pub mod tasks;
+pub mod viewer;
 
 pub use posture::Posture;
 pub use skeleton::Skeleton;

@@ -170,3 +170,101 @@ fn bad_sensor_specs_are_errors() {
     assert_eq!(ok.len(), 2);
     assert_eq!(ok[0].offset_m, DVec3::new(0.1, 0.0, 0.0));
 }
+
+// ----- every sparse recipe on both CMU clips -----------------------------------------------------
+
+use primo::eval::suite::{level1_mm, CLIPS, RECIPES};
+
+fn suite_run(clip: usize, recipe: &str, frames: Option<usize>, scale: f64, baseline: bool) -> Option<eval::EvalResult> {
+    let data = data_dir()?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let c = &CLIPS[clip];
+    let r = RECIPES.iter().find(|r| r.file.ends_with(recipe)).expect("recipe in the suite");
+    let motion = primo::recordings::bvh::read_bvh(&data.join(c.file), c.units_m).expect("clip");
+    let options =
+        EvalOptions { sensors: r.sensors.into(), frames, baseline, skeleton_scale: scale, ..EvalOptions::default() };
+    Some(eval::evaluate(&motion, &root.join(r.file), &[root.join("scripts")], &options).expect("evaluate"))
+}
+
+/// Each sparse recipe runs through the alias tables on both imported skeletons (31 and 101 joints),
+/// with no recipe error, and stays within the MPJPE measured for it (`primo accuracy`, full clips:
+/// vr_three_point 15.8 / 54.9 cm, six_point 2.7 / 5.4 cm, right_side 26.3 / 59.3 cm; the game rig's
+/// figures are high because its zero pose is not a standing pose, so the rest attraction bends what
+/// no sensor sees). The bounds leave about 20 % for solver changes, far below what a broken binding
+/// or a wrong alias gives (a metre and more). The top level holds on every frame.
+#[test]
+fn sparse_recipes_on_both_cmu_clips() {
+    // (recipe, bound on cmu_01_01's first 240 frames, bound on the whole walk)
+    let cases = [("vr_three_point.rhai", 14.0, 66.0), ("six_point.rhai", 4.0, 7.0), ("right_side.rhai", 32.0, 72.0)];
+    for (clip, frames) in [(0, Some(240)), (1, None)] {
+        for (recipe, bound_01, bound_02) in cases {
+            let Some(r) = suite_run(clip, recipe, frames, 1.0, false) else { return };
+            let p = &r.prioritized;
+            let bound = if clip == 0 { bound_01 } else { bound_02 };
+            let (worst, mean) = level1_mm(p);
+            eprintln!(
+                "{recipe} on {}: MPJPE {:.2} cm, level 1 worst {worst:.2} mean {mean:.3} mm",
+                CLIPS[clip].file, p.mpjpe_cm
+            );
+            assert_eq!(p.recipe_errors, 0, "{recipe}");
+            assert!(p.mpjpe_cm < bound, "{recipe} on {}: MPJPE {} cm", CLIPS[clip].file, p.mpjpe_cm);
+            // The top level's residual, on every frame: the trackers are exact, so it is met to the
+            // recipe's tolerance (2 mm) except on cmu_01_01's frame 1, which jumps from the T-pose.
+            assert!(worst < 2.5, "{recipe}: level 1 worst {worst} mm");
+            assert!(mean < 0.5, "{recipe}: level 1 mean {mean} mm");
+        }
+    }
+}
+
+/// six_point's feet, at level 1, stay within a millimetre of their trackers on every frame, so they do
+/// not skate more than the truth does; on an avatar 5 % too small, where the trackers can no longer
+/// all be met, the prioritized solver still keeps the feet while the one-level baseline lets them go
+/// (measured mean 0.02 against 3.2 mm on cmu_01_01, 0.11 against 3.2 mm on the walk: the issue asks
+/// for at least ten times smaller), for comparable solving time (see docs/accuracy.md).
+#[test]
+fn six_point_feet_hold_where_the_baseline_lets_them_go() {
+    for (clip, frames) in [(0, Some(240)), (1, None)] {
+        let Some(exact) = suite_run(clip, "six_point.rhai", frames, 1.0, false) else { return };
+        let (worst, _) = level1_mm(&exact.prioritized);
+        assert!(worst <= 1.0, "{}: feet {worst} mm from their trackers", CLIPS[clip].file);
+        // The walk has foot contacts on every step; cmu_01_01's first 240 frames may have none.
+        match exact.prioritized.foot_skating_m_s {
+            Some(skate) => assert!(skate < 0.1, "{}: feet skate at {skate} m/s", CLIPS[clip].file),
+            None => assert_eq!(clip, 0, "the walk must have foot contacts"),
+        }
+
+        let Some(small) = suite_run(clip, "six_point.rhai", frames, 0.95, true) else { return };
+        let (p_worst, p_mean) = level1_mm(&small.prioritized);
+        let (b_worst, b_mean) = level1_mm(small.baseline.as_ref().expect("baseline"));
+        eprintln!(
+            "six_point on {} at scale 0.95: feet worst {p_worst:.2} mm mean {p_mean:.3} mm; baseline worst {b_worst:.2} mean {b_mean:.3}",
+            CLIPS[clip].file
+        );
+        assert!(p_mean * 10.0 <= b_mean, "prioritized {p_mean} mm against baseline {b_mean} mm");
+        assert!(p_worst < 1.5, "prioritized feet worst {p_worst} mm");
+        assert!(b_worst > 5.0, "the baseline should have to give on the feet: {b_worst} mm");
+        // The priority costs nothing in accuracy elsewhere (measured: within 0.1 cm of the baseline).
+        let b = small.baseline.as_ref().expect("baseline");
+        assert!(small.prioritized.mpjpe_cm < b.mpjpe_cm + 0.5, "{} vs {}", small.prioritized.mpjpe_cm, b.mpjpe_cm);
+    }
+}
+
+/// The clarinet recipe runs on both imported skeletons through the aliases, in Rhai and in Lua with
+/// identical results. It assumes a standing performer: its feet are fixed at level 1 and stay within
+/// about a millimetre, so on these clips (jumps, a walk) the prioritized solver keeps the feet glued
+/// and lets the body markers go (MPJPE over a metre), while the baseline drags the feet along;
+/// docs/accuracy.md shows both. What is asserted is that the priority holds.
+#[test]
+fn clarinet_runs_on_imported_skeletons_in_both_languages() {
+    for clip in [0, 1] {
+        let Some(rhai) = suite_run(clip, "clarinet.rhai", Some(120), 1.0, true) else { return };
+        let Some(lua) = suite_run(clip, "clarinet.lua", Some(120), 1.0, false) else { return };
+        assert_eq!(rhai.prioritized.recipe_errors, 0);
+        assert_eq!(rhai.prioritized.mpjpe_cm.to_bits(), lua.prioritized.mpjpe_cm.to_bits(), "Rhai and Lua differ");
+        let (worst, _) = level1_mm(&rhai.prioritized);
+        let (b_worst, _) = level1_mm(rhai.baseline.as_ref().expect("baseline"));
+        eprintln!("clarinet on {}: feet worst {worst:.2} mm, baseline {b_worst:.1} mm", CLIPS[clip].file);
+        assert!(worst < 1.5, "fixed feet moved {worst} mm");
+        assert!(b_worst > 10.0 * worst, "baseline feet {b_worst} mm");
+    }
+}

@@ -113,3 +113,93 @@ fn emulator_over_osc_matches_offline() {
     let worst = compare(&reference, &got, 1e-3);
     eprintln!("osc: {} frames, largest joint difference {worst:e}", got.len());
 }
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("primo-online-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// One recipe file describes a whole setup: `primo run RECIPE` with no --recording or --device
+/// opens the device the recipe declares (its replay file found beside the recipe), the recipe's
+/// sensor alias works on the live stream, and `osc_send` from `on_frame` reaches the --osc-out target
+/// with the sensor's position.
+#[test]
+fn recipe_declares_its_device_and_sends_osc() {
+    let skeleton = primo::skeleton::file::load_skeleton_ron(&root().join("skeletons/humanoid.ron")).expect("humanoid");
+    let rec = generate_clarinet(&skeleton, 2.0, 100.0, 13).expect("sample").recording;
+    let dir = temp_dir("declared");
+    primo::recordings::c3d::write_c3d(&dir.join("take.c3d"), &rec).expect("writes the take");
+    let recipe = dir.join("setup.rhai");
+    std::fs::write(
+        &recipe,
+        r#"
+device("replay:take.c3d?speed=4");
+sensor_alias("top", "CLAR_TOP");
+position("r_wrist", #{ name: "rhand", goal: sensor("top"), priority: 1 });
+posture("rest", 0.1);
+fn on_frame(frame) {
+    let p = frame.sensor("top");
+    if p != () { osc_send("/test/top", [frame.index, p]); }
+}
+"#,
+    )
+    .expect("recipe");
+    let listener = std::net::UdpSocket::bind("127.0.0.1:0").expect("UDP listener");
+    listener.set_read_timeout(Some(Duration::from_millis(200))).expect("timeout");
+    let target = listener.local_addr().expect("address").to_string();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_primo"))
+        .arg("run")
+        .arg(&recipe)
+        .args(["--osc-out", &target, "--seconds", "3", "-q"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("primo runs");
+    // Collect /test/top messages while the run goes on.
+    let mut got: Vec<(usize, [f32; 3])> = Vec::new();
+    let start = Instant::now();
+    let mut buf = vec![0u8; 65536];
+    while start.elapsed() < Duration::from_secs(8) {
+        let Ok(n) = listener.recv(&mut buf) else {
+            if got.len() > 10 && start.elapsed() > Duration::from_secs(4) {
+                break;
+            }
+            continue;
+        };
+        let Ok((_, packet)) = rosc::decoder::decode_udp(&buf[..n]) else { continue };
+        let mut stack = vec![packet];
+        while let Some(p) = stack.pop() {
+            match p {
+                rosc::OscPacket::Bundle(b) => stack.extend(b.content),
+                rosc::OscPacket::Message(m) if m.addr == "/test/top" => {
+                    let index = match m.args.first() {
+                        Some(rosc::OscType::Int(i)) => *i as usize,
+                        other => panic!("index argument: {other:?}"),
+                    };
+                    let xyz: Vec<f32> = m.args[1..].iter().filter_map(|a| a.clone().float()).collect();
+                    assert_eq!(xyz.len(), 3, "x y z after the index: {:?}", m.args);
+                    got.push((index, [xyz[0], xyz[1], xyz[2]]));
+                }
+                rosc::OscPacket::Message(_) => {}
+            }
+        }
+    }
+    let out = child.wait_with_output().expect("primo ends");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "primo run failed:\n{stdout}\n{stderr}");
+    assert!(stderr.contains("using the recipe's device"), "{stderr}");
+    assert!(stdout.contains("latency arrival to posture out"), "{stdout}");
+    assert!(got.len() >= 50, "only {} osc_send messages arrived:\n{stdout}\n{stderr}", got.len());
+    let top = rec.sensor_index("CLAR_TOP").expect("CLAR_TOP");
+    for (index, xyz) in &got {
+        let s = rec.sample(*index, top);
+        assert!(s.valid, "frame {index}: sent a missing sample");
+        for k in 0..3 {
+            assert!((f64::from(xyz[k]) - s.position[k]).abs() < 1e-5, "frame {index}: {xyz:?} vs {:?}", s.position);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

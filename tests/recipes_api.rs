@@ -753,3 +753,47 @@ fn per_frame_cost_of_nine_goals() {
     }
     assert_eq!(goals[0], goals[1]);
 }
+
+/// `osc_send` queues flattened messages in both languages, in call order, and a frame that queues
+/// too many keeps the first ones and counts the rest.
+#[test]
+fn osc_send_queues_flattened_messages() {
+    use primo::script::{OscOutgoing, OscValue};
+    for (lang, src) in [
+        (
+            Language::Rhai,
+            "fn on_frame(frame) {\n  osc_send(\"/a\", [frame.index, 0.5, vec3(1.0, 2.0, 3.0), \"x\", true]);\n  osc_send(\"/b/q\", quat_axis_angle(vec3(0.0, 0.0, 1.0), 0.0));\n  for i in 0..300 { osc_send(\"/c\", i); }\n}\n",
+        ),
+        (
+            Language::Lua,
+            "function on_frame(frame)\n  primo.osc_send(\"/a\", { frame.index, 0.5, primo.vec3(1, 2, 3), \"x\", true })\n  primo.osc_send(\"/b/q\", primo.quat_axis_angle(primo.vec3(0, 0, 1), 0))\n  for i = 0, 299 do primo.osc_send(\"/c\", i) end\nend\n",
+        ),
+    ] {
+        let skel = skeleton();
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts").join(format!("osc.{}", lang.extension()));
+        let mut recipe = Recipe::load_str(src, lang, &path, &skel, &[]).unwrap_or_else(|e| panic!("{lang}: {e}"));
+        let mut tasks = TaskSet::new();
+        recipe.install(&mut tasks, &skel);
+        let frame = SensorFrame { index: 7, time_s: 0.07, names: Arc::from(Vec::<String>::new()), samples: vec![] };
+        recipe.on_frame(&frame, &mut tasks, &skel).unwrap_or_else(|e| panic!("{lang}: {e}"));
+        let out: Vec<OscOutgoing> = recipe.take_osc();
+        assert_eq!(out.len(), primo::script::host::MAX_OSC_PER_FRAME, "{lang}");
+        assert_eq!(out[0].address, "/a");
+        assert_eq!(
+            out[0].values,
+            vec![
+                OscValue::Int(7),
+                OscValue::Float(0.5),
+                OscValue::Float(1.0),
+                OscValue::Float(2.0),
+                OscValue::Float(3.0),
+                OscValue::Str("x".into()),
+                OscValue::Bool(true)
+            ],
+            "{lang}"
+        );
+        assert_eq!(out[1].values, vec![OscValue::Float(1.0), OscValue::Float(0.0), OscValue::Float(0.0), OscValue::Float(0.0)]);
+        assert_eq!(out[2].values, vec![OscValue::Int(0)], "{lang}");
+        assert!(recipe.take_osc().is_empty(), "{lang}: taking empties the queue");
+    }
+}

@@ -515,3 +515,15 @@ fn symlinks_out_of_the_allowed_folders_are_refused() {
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&outside);
 }
+
+#[test]
+fn bad_osc_send_calls_are_errors_at_their_line() {
+    contains(&survive(RHAI, r#"osc_send("no/slash", 1.0);"#), "the address must start with '/'");
+    contains(&survive(LUA, r#"primo.osc_send("/a b", 1.0)"#), "contains ' ', which OSC reserves");
+    contains(&survive(RHAI, r#"osc_send("/x", #{ a: 1 });"#), "values must be numbers, strings");
+    contains(
+        &survive(LUA, "local t = {} for i = 1, 100 do t[i] = i end primo.osc_send(\"/x\", t)"),
+        "at most 64 values",
+    );
+    contains(&survive(RHAI, r#"osc_send("/x", [[1.0]]);"#), "values must be numbers, strings");
+}

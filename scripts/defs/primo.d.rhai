@@ -159,6 +159,13 @@ fn device(uri: String) -> ();
 /// - options: mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us
 fn solver(options: Map) -> ();
 
+/// Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.
+fn calibrate() -> ();
+
+/// Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.
+/// - options: recording, frames [first, last], scale, offsets, rounds
+fn calibrate(options: Map) -> ();
+
 
 // ----- Math helpers
 
@@ -213,6 +220,19 @@ fn log(message: ?) -> ();
 
 /// Adds a line to the recipe's log (print does the same).
 fn log(message: ?, more: ?) -> ();
+
+/// True when the skeleton has the joint: a shared recipe can adapt to skeletons without heels, fingers, ...
+/// - joint: joint name or alias, case-insensitive
+fn has_joint(joint: String) -> bool;
+
+/// The joint's number of degrees of freedom (an error for an unknown joint): a recipe can give joint values only where the skeleton's joints are the ones it was written for.
+/// - joint: joint name or alias, case-insensitive
+fn joint_dofs(joint: String) -> int;
+
+/// Queues an OSC message, sent after the frame is solved to the session's --osc-out target (32-bit floats; vec3 as x y z, quaternion as w x y z).
+/// - address: an OSC address starting with '/', for example "/clarinet/bell_height"
+/// - values: a number, string, bool, vec3, quaternion, or an array of these (up to 64 values)
+fn osc_send(address: String, values: ?) -> ();
 
 
 // ----- The frame passed to on_frame

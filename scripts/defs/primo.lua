@@ -69,6 +69,14 @@
 ---@field damping? number largest damping
 ---@field budget_us? integer time budget per frame, microseconds (online)
 
+---Options of primo.calibrate.
+---@class primo.CalibrateOptions
+---@field recording? string calibration trial, relative to the recipe's folder (primo run --calibration wins)
+---@field frames? integer[] [first, last] frame, 0-based, inclusive (default: the whole calibration trial, or the trial's first second)
+---@field scale? boolean also fit segment scales (default false)
+---@field offsets? boolean fit marker offsets (default true)
+---@field rounds? integer most rounds of posture, scales, offsets (default 6)
+
 ---The frame passed to on_frame. Methods work as frame.sensor(name) and frame:sensor(name).
 ---@class primo.Frame
 ---@field time number device time of the frame, seconds
@@ -202,6 +210,10 @@ function primo.device(uri) end
 ---@param options primo.SolverOptions mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us
 function primo.solver(options) end
 
+--- Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.
+---@param options? primo.CalibrateOptions recording, frames [first, last], scale, offsets, rounds
+function primo.calibrate(options) end
+
 
 -- ----- Math helpers
 
@@ -289,4 +301,19 @@ function primo.rad(degrees) end
 ---@param message any any values (up to 16), joined by spaces; printed by the session
 ---@param ... any more values
 function primo.log(message, ...) end
+
+--- True when the skeleton has the joint: a shared recipe can adapt to skeletons without heels, fingers, ...
+---@param joint string joint name or alias, case-insensitive
+---@return boolean
+function primo.has_joint(joint) end
+
+--- The joint's number of degrees of freedom (an error for an unknown joint): a recipe can give joint values only where the skeleton's joints are the ones it was written for.
+---@param joint string joint name or alias, case-insensitive
+---@return integer
+function primo.joint_dofs(joint) end
+
+--- Queues an OSC message, sent after the frame is solved to the session's --osc-out target (32-bit floats; vec3 as x y z, quaternion as w x y z).
+---@param address string an OSC address starting with '/', for example "/clarinet/bell_height"
+---@param values any a number, string, bool, vec3, quaternion, or an array of these (up to 64 values)
+function primo.osc_send(address, values) end
 

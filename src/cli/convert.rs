@@ -38,8 +38,10 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
     let out_ext = extension(&args.output);
     let is_motion = |e: &str| e == "bvh" || e == "amc";
     if is_motion(&in_ext) {
-        let clip = read_clip(&args, units)?;
+        let mut clip = read_clip(&args, units)?;
         if let Some(spec) = &args.markers {
+            // H-Anim names work on imported skeletons, as in `primo eval` and in recipes.
+            crate::skeleton::aliases::apply_builtin_aliases(&mut clip.skeleton);
             let specs = crate::eval::parse_sensor_spec(spec, &clip.skeleton)?;
             let up =
                 clip.postures.first().map(|p| recordings::bvh::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();

@@ -40,6 +40,10 @@ pub struct EvalArgs {
     /// Also run the one-level weighted baseline, side by side.
     #[arg(long)]
     pub baseline: bool,
+    /// Solve on the clip's skeleton scaled by this factor (an avatar a few per cent off the
+    /// performer's size, as in uncalibrated tracking). Default 1.
+    #[arg(long, default_value_t = 1.0)]
+    pub skeleton_scale: f64,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
@@ -53,6 +57,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         frames: args.frames,
         iterations: args.iterations,
         baseline: args.baseline,
+        skeleton_scale: args.skeleton_scale,
     };
     let dirs = vec![super::project_dir().join("scripts")];
     let result = evaluate(&clip, &args.recipe, &dirs, &options)?;
@@ -103,8 +108,19 @@ pub fn table(r: &EvalResult) -> String {
         );
     }
     for m in runs(r) {
-        let levels: Vec<String> =
-            m.levels.iter().map(|l| format!("{}: {:.0}%", l.priority, l.within_tolerance * 100.0)).collect();
+        let levels: Vec<String> = m
+            .levels
+            .iter()
+            .map(|l| {
+                format!(
+                    "{}: {:.0}% (worst {:.2} mm, mean {:.2} mm)",
+                    l.priority,
+                    l.within_tolerance * 100.0,
+                    l.residual_max * 1e3,
+                    l.residual_mean * 1e3
+                )
+            })
+            .collect();
         let _ = writeln!(
             s,
             "{} levels within tolerance: {}; truth foot contacts: {} foot-frames",

@@ -3,7 +3,9 @@
 //! Exit status: 0 on success, 1 on a runtime error, 2 on a usage error. Errors print their whole
 //! context chain, which names the file and the place.
 
+mod accuracy;
 mod bench;
+pub mod calibrate;
 mod check;
 mod convert;
 mod emulate;
@@ -12,6 +14,7 @@ mod inspect;
 mod plot;
 mod run;
 mod sample;
+pub mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -38,10 +41,16 @@ pub enum Command {
     Emulate(emulate::EmulateArgs),
     /// Measure what a sensor setup loses: a recipe on virtual sensors of a ground-truth clip.
     Eval(eval::EvalArgs),
+    /// Fit marker offsets and segment scales to a calibration trial; write a subject skeleton.
+    Calibrate(calibrate::CalibrateArgs),
+    /// Every sparse recipe on every ground-truth clip: the table of docs/accuracy.md.
+    Accuracy(accuracy::AccuracyArgs),
     /// Benchmark the solver on a clarinet-shaped constraint set.
     Bench(bench::BenchArgs),
     /// Regenerate the bundled synthetic clarinet recording.
     Sample(sample::SampleArgs),
+    /// A finished run in the browser viewer (its BVH, report and recording), with a timeline.
+    View(view::ViewArgs),
 }
 
 /// Parses the command line, runs the command and returns the exit status.
@@ -62,8 +71,11 @@ pub fn main() -> i32 {
         Command::Plot(args) => plot::run(args),
         Command::Emulate(args) => emulate::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
+        Command::Accuracy(args) => accuracy::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Sample(args) => sample::run(args),
+        Command::View(args) => view::run(args),
     };
     match result {
         Ok(()) => 0,

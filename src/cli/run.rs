@@ -86,9 +86,20 @@ pub struct RunArgs {
     /// Process at most this many frames of each recording.
     #[arg(long)]
     pub frames: Option<usize>,
+    /// Calibration trial (a static pose): marker offsets, and segment scales if the recipe's
+    /// `calibrate(...)` asks for them, are fitted on it before the first frame (docs/calibration.md).
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Serve the browser viewer on a loopback ADDR:PORT (default 127.0.0.1:7420) while the session
+    /// runs; a recording is then played at its own rate (see docs/viewer.md).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:7420")]
+    pub view: Option<String>,
+    /// Boxed: the viewer's options would make `RunArgs` much the largest command.
+    #[command(flatten)]
+    pub viewer: Box<super::view::ViewerArgs>,
 }
 
 /// Set by Ctrl-C: the frame loops stop at the next frame boundary and every output is completed.
@@ -112,6 +123,7 @@ fn add_osc_sink(args: &RunArgs, session: &mut Session) -> anyhow::Result<()> {
     if let Some(target) = &args.osc_out {
         let config = crate::devices::osc::OscOutConfig { rate_hz: args.osc_rate, ..Default::default() };
         session.add_sink(Box::new(crate::devices::osc::OscOut::new(target, config)?));
+        session.set_osc_target(target)?;
     }
     Ok(())
 }
@@ -148,6 +160,17 @@ struct Job {
 
 pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     install_ctrl_c();
+    if args.device.is_none() && args.recording.is_empty() {
+        if let Some(recipe) = &args.recipe {
+            if let Some(uri) = declared_device(recipe, &args)? {
+                eprintln!(
+                    "{}: using the recipe's device {uri} (--recording or --device overrides it)",
+                    recipe.display()
+                );
+                args.device = Some(uri);
+            }
+        }
+    }
     if args.device.is_some() {
         return run_device(args);
     }
@@ -174,6 +197,9 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         eprintln!("shard {k}/{n}: {} recording(s)", recordings.len());
     }
     let batch = recordings.len() > 1 || args.out_dir.is_some();
+    if batch && args.view.is_some() {
+        anyhow::bail!("--view shows one recording at a time (not a batch)");
+    }
     if batch && (args.bvh.is_some() || args.positions.is_some() || args.report.is_some()) {
         anyhow::bail!("with several recordings use --out-dir DIR instead of --bvh/--positions/--report");
     }
@@ -210,14 +236,18 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     };
     let search_dirs = vec![project.join("scripts")];
     let progress = !args.quiet && !batch;
-    let run_one = |job: &Job| -> anyhow::Result<(RunSummary, f64, Vec<String>)> {
+    let run_one = |job: &Job| -> anyhow::Result<RunOutcome> {
         run_recording(&args, &skeleton, &recipe_path, &search_dirs, mode, job, progress)
     };
     if jobs.len() <= 1 || args.jobs <= 1 {
         let mut failed = 0;
         for job in &jobs {
             match run_one(job) {
-                Ok((summary, seconds, notes)) => print_summary(&job.recording, &summary, seconds, &notes),
+                Ok((summary, seconds, notes, viewer)) => {
+                    print_summary(&job.recording, &summary, seconds, &notes);
+                    // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
+                    super::view::linger(viewer, stopped);
+                }
                 Err(e) => {
                     failed += 1;
                     eprintln!("error: {}: {e:#}", job.recording.display());
@@ -233,7 +263,11 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         let mut failed = 0;
         for (job, result) in results {
             match result {
-                Ok((summary, seconds, notes)) => print_summary(&job.recording, &summary, seconds, &notes),
+                Ok((summary, seconds, notes, viewer)) => {
+                    print_summary(&job.recording, &summary, seconds, &notes);
+                    // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
+                    super::view::linger(viewer, stopped);
+                }
                 Err(e) => {
                     failed += 1;
                     eprintln!("error: {}: {e:#}", job.recording.display());
@@ -247,6 +281,33 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The first device the recipe declares with `device(uri)`. A relative file in a `replay:` URI is
+/// taken relative to the recipe's folder when it is not found from the current one, so a recipe and
+/// its recording can be shared as one folder.
+fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<String>> {
+    let units = super::parse_units_arg(args.units.as_deref())?;
+    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let recipe = Recipe::load(recipe_path, &skeleton, &[super::project_dir().join("scripts")])
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let Some(uri) = recipe.declared_devices().first().cloned() else {
+        return Ok(None);
+    };
+    if let Some(rest) = uri.strip_prefix("replay:") {
+        let (file, query) = rest.split_once('?').map_or((rest, None), |(f, q)| (f, Some(q)));
+        let path = Path::new(file);
+        if path.is_relative() && !path.exists() {
+            if let Some(dir) = recipe_path.parent() {
+                let beside = dir.join(path);
+                if beside.exists() {
+                    let query = query.map(|q| format!("?{q}")).unwrap_or_default();
+                    return Ok(Some(format!("replay:{}{query}", beside.display())));
+                }
+            }
+        }
+    }
+    Ok(Some(uri))
+}
+
 fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
     let bad = || anyhow::anyhow!("--shard '{text}': use K/N with 1 <= K <= N, for example 2/8");
     let (k, n) = text.split_once('/').ok_or_else(bad)?;
@@ -258,6 +319,10 @@ fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
     Ok((k, n))
 }
 
+/// What one recording's run gives: the summary, wall time, notes (recipe errors, missing sensors) and
+/// the viewer that was serving it, if any.
+type RunOutcome = (RunSummary, f64, Vec<String>, Option<crate::viewer::ViewerServer>);
+
 /// Solves one recording; returns the summary, wall time and notes (recipe errors, missing sensors).
 fn run_recording(
     args: &RunArgs,
@@ -267,10 +332,19 @@ fn run_recording(
     mode: Mode,
     job: &Job,
     progress: bool,
-) -> anyhow::Result<(RunSummary, f64, Vec<String>)> {
+) -> anyhow::Result<RunOutcome> {
     let units = super::parse_units_arg(args.units.as_deref())?;
     let recording = recordings::read_markers(&job.recording, units)?;
-    let recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let calibration = super::calibrate::for_run(
+        args.calibration.as_deref(),
+        skeleton,
+        &mut recipe,
+        recipe_path,
+        &recording,
+        &job.recording,
+        units,
+    )?;
     let options = SessionOptions {
         mode,
         up: recording.up,
@@ -279,9 +353,20 @@ fn run_recording(
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let rms_markers = super::calibrate::apply_for_run(&mut session, calibration.as_ref(), &recording)?;
+    let mut marker_rms = crate::calibrate::RmsStats::default();
+    let skeleton = &session.skeleton.clone();
     let rate = if recording.rate_hz > 0.0 { recording.rate_hz } else { 100.0 };
     add_file_sinks(&mut session, skeleton, rate, job.bvh.as_deref(), job.positions.as_deref(), job.report.as_deref())?;
     add_osc_sink(args, &mut session)?;
+    let viewer = super::view::start_live(
+        args.view.as_deref(),
+        &args.viewer,
+        &mut session,
+        rate,
+        &job.recording.display().to_string(),
+    )?;
+    let mut pacer = viewer.as_ref().map(|_| super::view::Pacer::new());
     let frames = args.frames.map_or(recording.frame_count(), |f| f.min(recording.frame_count()));
     let names = sensor_names(&recording, session.recipe.current().sensor_aliases());
     let bar = progress.then(|| {
@@ -300,7 +385,11 @@ fn run_recording(
             break;
         }
         let frame = frame_of(&recording, &names, session.recipe.current().sensor_aliases(), f);
+        if let Some(pacer) = &mut pacer {
+            pacer.wait_for(frame.time_s);
+        }
         session.process(&frame).with_context(|| format!("frame {f}"))?;
+        marker_rms.push(super::calibrate::frame_rms(&session, &rms_markers, &recording, f));
         for e in session.errors.iter().skip(printed_errors) {
             eprintln!("recipe error (frame {f}): {e}");
         }
@@ -332,6 +421,14 @@ fn run_recording(
         crate::plot::html_report(&report, postures.as_deref().map(|p| (skeleton, p)), html)?;
         notes.push(format!("HTML report      {}", html.display()));
     }
+    if !marker_rms.per_frame_m.is_empty() {
+        notes.push(format!(
+            "marker RMS per frame (calibrated markers): mean {:.2} mm, max {:.2} mm over {} frames",
+            marker_rms.mean_m() * 1000.0,
+            marker_rms.max_m() * 1000.0,
+            marker_rms.per_frame_m.len()
+        ));
+    }
     for m in session.recipe.current().missing_frames() {
         if m.frames > 0 {
             notes.push(format!(
@@ -350,7 +447,7 @@ fn run_recording(
             session.errors.last().cloned().unwrap_or_default()
         ));
     }
-    Ok((session.summary.clone(), seconds, notes))
+    Ok((session.summary.clone(), seconds, notes, viewer))
 }
 
 /// The sensor names of the frames: the recording's, then the recipe's aliases (`sensor_alias(a, b)`
@@ -430,11 +527,17 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         args.report.as_deref(),
     )?;
     add_osc_sink(&args, &mut session)?;
+    let viewer = super::view::start_live(args.view.as_deref(), &args.viewer, &mut session, 0.0, &uri)?;
     eprintln!("{}: {}", uri, device.describe());
     let start = Instant::now();
-    let mut latencies_us: Vec<f64> = Vec::new();
+    let mut latencies = LatencyHistogram::default();
     let mut last_status = Instant::now();
+    let mut status_mark = StatusMark::default();
     let mut printed_errors = 0;
+    // A frame is late when its posture comes out more than one mean frame interval after its samples
+    // arrived (the next frame is then, on average, already waiting).
+    let mut period = PeriodEstimate::default();
+    let mut late = 0u64;
     loop {
         if args.seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) || stopped() {
             break;
@@ -446,8 +549,14 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
             Err(e) => return Err(e.into()),
         };
         let arrival = device.last_arrival().unwrap_or_else(Instant::now);
+        session.stages.acquire_us += arrival.elapsed().as_secs_f64() * 1e6;
+        period.add(arrival);
         session.process(&frame)?;
-        latencies_us.push(arrival.elapsed().as_secs_f64() * 1e6);
+        let latency_s = arrival.elapsed().as_secs_f64();
+        latencies.add(latency_s * 1e6);
+        if period.seconds().is_some_and(|p| latency_s > p) {
+            late += 1;
+        }
         for e in session.errors.iter().skip(printed_errors) {
             eprintln!("\nrecipe error: {e}");
         }
@@ -456,24 +565,19 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
             eprintln!("\n{m}");
         }
         if !args.quiet && last_status.elapsed().as_secs_f64() >= 1.0 {
+            let seconds = last_status.elapsed().as_secs_f64();
             last_status = Instant::now();
-            let n = latencies_us.len();
-            eprint!(
-                "\r{} frames  {:.0} fps  latency {:.0} us  recipe generation {}   ",
-                n,
-                n as f64 / start.elapsed().as_secs_f64().max(1e-9),
-                latencies_us.last().copied().unwrap_or(0.0),
-                session.recipe.generation()
-            );
+            eprint!("\r{}   ", status_mark.line(&session, &latencies, seconds, late));
         }
     }
     session.finish()?;
+    super::view::linger(viewer, stopped);
     let stats = device.stats();
     let seconds = start.elapsed().as_secs_f64();
-    let n = latencies_us.len();
-    let p50 = crate::bench::percentile(&mut latencies_us, 0.5);
-    let p99 = crate::bench::percentile(&mut latencies_us, 0.99);
-    let max = latencies_us.last().copied().unwrap_or(f64::NAN);
+    let n = latencies.count() as usize;
+    let p50 = latencies.percentile(0.5);
+    let p99 = latencies.percentile(0.99);
+    let max = latencies.max_us;
     println!();
     print_summary(
         Path::new(&uri),
@@ -482,9 +586,177 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         &session.sinks().map(|s| s.describe()).collect::<Vec<_>>(),
     );
     println!("  latency arrival to posture out: p50 {p50:.0} us, p99 {p99:.0} us, max {max:.0} us over {n} frames");
+    let st = &session.stages;
+    let per = |us: f64| us / (n.max(1) as f64);
+    println!(
+        "  per frame: acquire {:.0} us, reload check {:.0} us, recipe {:.0} us, solve {:.0} us, sinks {:.0} us; {late} frame(s) late (posture out more than one mean frame interval after arrival{})",
+        per(st.acquire_us),
+        per(st.reload_us),
+        per(st.recipe_us),
+        per(st.solve_us),
+        per(st.sinks_us),
+        period.seconds().map(|p| format!(", {:.2} ms", p * 1e3)).unwrap_or_default()
+    );
+    if session.osc_sent() > 0 || session.osc_unsent > 0 {
+        println!("  osc_send: {} message(s) sent, {} without a target", session.osc_sent(), session.osc_unsent);
+    }
     println!(
         "  device: {} frames, {} bytes, {} dropped bytes, {} resyncs, {} bad records, {} dropped frames",
         stats.frames, stats.bytes, stats.dropped_bytes, stats.resyncs, stats.bad_records, stats.dropped_frames
     );
     Ok(())
+}
+
+/// The stream's mean frame interval, from the arrival clock (the device's own clock need not run at
+/// wall-clock speed: an emulator may replay a 100 Hz take at 240 Hz). Known after 64 frames.
+#[derive(Default)]
+struct PeriodEstimate {
+    first: Option<Instant>,
+    last: Option<Instant>,
+    frames: u64,
+}
+
+impl PeriodEstimate {
+    fn add(&mut self, arrival: Instant) {
+        self.first.get_or_insert(arrival);
+        self.last = Some(arrival);
+        self.frames += 1;
+    }
+    fn seconds(&self) -> Option<f64> {
+        match (self.first, self.last) {
+            (Some(first), Some(last)) if self.frames >= 64 => {
+                Some(last.saturating_duration_since(first).as_secs_f64() / (self.frames - 1) as f64)
+            }
+            _ => None,
+        }
+    }
+}
+
+/// The live status line: counters since the previous line, so the figures are for the last second.
+#[derive(Default)]
+struct StatusMark {
+    frames: usize,
+    stages: crate::session::StageCounters,
+    latencies: LatencyHistogram,
+}
+
+impl StatusMark {
+    fn line(&mut self, session: &Session, latencies: &LatencyHistogram, seconds: f64, late: u64) -> String {
+        let n = latencies.count() as usize;
+        let new = n.saturating_sub(self.frames).max(1) as f64;
+        let st = &session.stages;
+        let old = &self.stages;
+        let p99 = latencies.since(&self.latencies).percentile(0.99);
+        let line = format!(
+            "{n} frames  {:.0} fps  latency p99 {:.0} us  per frame: acquire {:.0} recipe {:.0} solve {:.0} sinks {:.0} us  late {late}  recipe generation {}{}",
+            (n - self.frames.min(n)) as f64 / seconds.max(1e-9),
+            if p99.is_finite() { p99 } else { 0.0 },
+            (st.acquire_us - old.acquire_us) / new,
+            (st.recipe_us - old.recipe_us) / new,
+            (st.solve_us - old.solve_us) / new,
+            (st.sinks_us - old.sinks_us) / new,
+            session.recipe.generation(),
+            if session.errors.is_empty() { String::new() } else { format!("  errors {}", session.errors.len()) },
+        );
+        self.frames = n;
+        self.stages = st.clone();
+        self.latencies.clone_from(latencies);
+        line
+    }
+}
+
+/// Latencies in 1 µs bins up to 20 ms, then 1 ms bins up to 2 s (longer ones share the last bin):
+/// percentiles at 1 µs resolution where it matters, in constant memory however long the
+/// performance lasts.
+#[derive(Clone)]
+struct LatencyHistogram {
+    bins: Vec<u32>,
+    max_us: f64,
+}
+
+const FINE_BINS: usize = 20_000;
+const LATENCY_BINS: usize = FINE_BINS + 1_980;
+
+/// The bin of a latency in microseconds, and the upper edge of a bin.
+fn latency_bin(us: f64) -> usize {
+    if !(us.is_finite() && us > 0.0) {
+        0
+    } else if us < FINE_BINS as f64 {
+        us as usize
+    } else {
+        (FINE_BINS + ((us - FINE_BINS as f64) / 1000.0) as usize).min(LATENCY_BINS - 1)
+    }
+}
+
+fn latency_bin_top_us(bin: usize) -> f64 {
+    if bin < FINE_BINS {
+        (bin + 1) as f64
+    } else {
+        (FINE_BINS + (bin - FINE_BINS + 1) * 1000) as f64
+    }
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram { bins: vec![0; LATENCY_BINS], max_us: f64::NAN }
+    }
+}
+
+impl LatencyHistogram {
+    fn add(&mut self, us: f64) {
+        let bin = latency_bin(us);
+        self.bins[bin] = self.bins[bin].saturating_add(1);
+        self.max_us = if self.max_us.is_nan() { us } else { self.max_us.max(us) };
+    }
+    fn count(&self) -> u64 {
+        self.bins.iter().map(|&c| u64::from(c)).sum()
+    }
+    /// The value below which a share `p` of the latencies lie (the upper edge of its bin).
+    fn percentile(&self, p: f64) -> f64 {
+        let total = self.count();
+        if total == 0 {
+            return f64::NAN;
+        }
+        let rank = ((total - 1) as f64 * p).round() as u64;
+        let mut seen = 0u64;
+        for (us, &c) in self.bins.iter().enumerate() {
+            seen += u64::from(c);
+            if seen > rank {
+                return if us == LATENCY_BINS - 1 { self.max_us } else { latency_bin_top_us(us).min(self.max_us) };
+            }
+        }
+        self.max_us
+    }
+    /// The latencies added since `earlier` (a copy of this histogram taken then).
+    fn since(&self, earlier: &LatencyHistogram) -> LatencyHistogram {
+        let bins = self.bins.iter().zip(&earlier.bins).map(|(a, b)| a.saturating_sub(*b)).collect();
+        LatencyHistogram { bins, max_us: self.max_us }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latency_percentiles_from_the_histogram() {
+        let mut h = LatencyHistogram::default();
+        // 1..=1000 µs once each, and ten frames of 50 ms.
+        for us in 1..=1000 {
+            h.add(us as f64 + 0.5);
+        }
+        for _ in 0..10 {
+            h.add(50_000.0);
+        }
+        assert_eq!(h.count(), 1010);
+        // Rank round(1009 * 0.5) = 505 (0-based) is the 506th value, 506.5 µs, in the bin [506, 507).
+        assert_eq!(h.percentile(0.5), 507.0);
+        // The 1 % above 1 ms are the 50 ms frames: p99 lands in their 1 ms bin, capped by the max.
+        assert_eq!(h.percentile(0.995), 50_000.0);
+        assert_eq!(h.max_us, 50_000.0);
+        let earlier = h.clone();
+        h.add(10.0);
+        assert_eq!(h.since(&earlier).count(), 1);
+        assert_eq!(h.since(&earlier).percentile(0.99), 11.0);
+    }
 }

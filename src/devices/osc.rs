@@ -658,3 +658,59 @@ impl Sink for OscOut {
         )
     }
 }
+
+/// Sends the messages recipes queue with `osc_send` to one target, one bundle per frame. Like
+/// [`OscOut`] it never blocks and counts failed sends instead of raising them.
+pub struct RecipeOscSender {
+    socket: UdpSocket,
+    target: SocketAddr,
+    /// Messages sent.
+    pub sent: u64,
+    /// Datagrams that failed to send.
+    pub send_errors: u64,
+}
+
+impl RecipeOscSender {
+    /// Sends to `target` (`ADDR:PORT` or `osc://ADDR:PORT`).
+    pub fn new(target: &str) -> Result<Self, DeviceError> {
+        let addr = parse_socket_addr(target).map_err(|m| DeviceError::uri(target, m))?;
+        let bind: SocketAddr = if addr.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { "[::]:0".parse().unwrap_or(addr) };
+        let socket =
+            UdpSocket::bind(bind).map_err(|e| DeviceError::open(target, format!("cannot open a UDP socket: {e}")))?;
+        socket.set_nonblocking(true).map_err(|source| DeviceError::Io { uri: target.to_string(), source })?;
+        Ok(RecipeOscSender { socket, target: addr, sent: 0, send_errors: 0 })
+    }
+
+    pub fn target(&self) -> SocketAddr {
+        self.target
+    }
+
+    /// Sends one frame's messages (nothing when there are none).
+    pub fn send(&mut self, messages: &[crate::script::OscOutgoing]) {
+        if messages.is_empty() {
+            return;
+        }
+        let osc = messages
+            .iter()
+            .map(|m| OscMessage {
+                addr: m.address.clone(),
+                args: m
+                    .values
+                    .iter()
+                    .map(|v| match v {
+                        crate::script::OscValue::Float(x) => OscType::Float(*x),
+                        crate::script::OscValue::Int(n) => OscType::Int(*n),
+                        crate::script::OscValue::Str(s) => OscType::String(s.clone()),
+                        crate::script::OscValue::Bool(b) => OscType::Bool(*b),
+                    })
+                    .collect(),
+            })
+            .collect();
+        for datagram in pack(osc, MAX_DATAGRAM) {
+            if self.socket.send_to(&datagram, self.target).is_err() {
+                self.send_errors += 1;
+            }
+        }
+        self.sent += messages.len() as u64;
+    }
+}

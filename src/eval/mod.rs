@@ -18,6 +18,8 @@ use crate::script::Recipe;
 use crate::session::{Mode, Session, SessionOptions};
 use crate::skeleton::{aliases::apply_builtin_aliases, Skeleton, UpAxis};
 use crate::solver::SolverMode;
+pub mod suite;
+
 use glam::{DQuat, DVec3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -41,11 +43,23 @@ pub struct EvalOptions {
     pub iterations: usize,
     /// Also run the one-level weighted baseline on the same sensors.
     pub baseline: bool,
+    /// Solve on the clip's skeleton with every segment scaled by this factor (1: the clip's own). An
+    /// avatar a few per cent off the performer's size is the everyday case of uncalibrated tracking,
+    /// and it is where goals start to conflict: a tracker the shorter limb cannot reach.
+    pub skeleton_scale: f64,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { sensors: String::new(), noise_mm: 0.0, seed: 1, frames: None, iterations: 20, baseline: false }
+        EvalOptions {
+            sensors: String::new(),
+            noise_mm: 0.0,
+            seed: 1,
+            frames: None,
+            iterations: 20,
+            baseline: false,
+            skeleton_scale: 1.0,
+        }
     }
 }
 
@@ -79,6 +93,11 @@ pub struct LevelShare {
     pub frames: usize,
     /// Share (0..1) of those frames in which every active task of the level was within tolerance.
     pub within_tolerance: f64,
+    /// The largest residual of any active task of the level, over those frames (metres, or radians for
+    /// orientations; a pose task's residual combines both, see the solver's report).
+    pub residual_max: f64,
+    /// The mean over those frames of the level's largest active-task residual.
+    pub residual_mean: f64,
 }
 
 /// The metrics of one run (one recipe, one solver mode) against the truth.
@@ -147,9 +166,19 @@ pub fn evaluate(
     add_noise(&mut rec, options.noise_mm / 1000.0, options.seed);
 
     let (truth_pos, truth_rot) = world_joints(&truth.skeleton, &truth.postures);
+    let scale = options.skeleton_scale;
+    if !(scale.is_finite() && (0.5..=2.0).contains(&scale)) {
+        anyhow::bail!("--skeleton-scale must be a number from 0.5 to 2, got {scale}");
+    }
+    let solve_skeleton = if scale == 1.0 {
+        truth.skeleton.clone()
+    } else {
+        let scales = vec![scale; truth.skeleton.joint_count()];
+        crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(|e| anyhow::anyhow!("{e}"))?
+    };
     let run = |mode: SolverMode| -> anyhow::Result<Metrics> {
-        let (postures, levels, fps, errors) = solve(&truth.skeleton, recipe, search_dirs, &rec, up, mode, options)?;
-        let (pos, rot) = world_joints(&truth.skeleton, &postures);
+        let (postures, levels, fps, errors) = solve(&solve_skeleton, recipe, search_dirs, &rec, up, mode, options)?;
+        let (pos, rot) = world_joints(&solve_skeleton, &postures);
         let mut m = compare(&truth.skeleton, &pos, &rot, &truth_pos, &truth_rot, rate, up);
         m.solver = if mode == SolverMode::Baseline { "baseline" } else { "prioritized" }.into();
         m.levels = levels;
@@ -295,8 +324,9 @@ fn solve(
     };
     let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut postures = Vec::with_capacity(rec.frame_count());
-    // priority -> (frames with active tasks, frames within tolerance)
-    let mut levels: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    // priority -> (frames with active tasks, frames within tolerance, largest residual, sum of the
+    // per-frame largest residuals)
+    let mut levels: BTreeMap<u32, (usize, usize, f64, f64)> = BTreeMap::new();
     let t0 = Instant::now();
     for f in 0..rec.frame_count() {
         let mut samples = rec.frame(f).to_vec();
@@ -305,15 +335,18 @@ fn solve(
         }
         let frame = SensorFrame { index: f as u64, time_s: rec.time_s(f), names: names.clone(), samples };
         let report = session.process(&frame)?;
-        let mut per_level: BTreeMap<u32, bool> = BTreeMap::new();
+        let mut per_level: BTreeMap<u32, (bool, f64)> = BTreeMap::new();
         for t in report.tasks.iter().filter(|t| t.active) {
-            let ok = per_level.entry(t.priority).or_insert(true);
-            *ok &= t.within_tolerance;
+            let e = per_level.entry(t.priority).or_insert((true, 0.0));
+            e.0 &= t.within_tolerance;
+            e.1 = e.1.max(t.residual);
         }
-        for (p, ok) in per_level {
-            let e = levels.entry(p).or_insert((0, 0));
+        for (p, (ok, worst)) in per_level {
+            let e = levels.entry(p).or_insert((0, 0, 0.0, 0.0));
             e.0 += 1;
             e.1 += ok as usize;
+            e.2 = e.2.max(worst);
+            e.3 += worst;
         }
         postures.push(session.posture.clone());
     }
@@ -321,7 +354,13 @@ fn solve(
     let fps = if seconds > 0.0 { rec.frame_count() as f64 / seconds } else { 0.0 };
     let levels = levels
         .into_iter()
-        .map(|(priority, (frames, ok))| LevelShare { priority, frames, within_tolerance: ok as f64 / frames as f64 })
+        .map(|(priority, (frames, ok, max, sum))| LevelShare {
+            priority,
+            frames,
+            within_tolerance: ok as f64 / frames as f64,
+            residual_max: max,
+            residual_mean: sum / frames as f64,
+        })
         .collect();
     Ok((postures, levels, fps, session.errors.len()))
 }

@@ -22,6 +22,8 @@ pub enum Ty {
     /// The options map of the creation functions.
     Opts,
     SolverOpts,
+    /// The options map of `calibrate`.
+    CalibrateOpts,
     /// An array of joint names.
     Joints,
     /// A joint count or an array of joint names.
@@ -59,7 +61,7 @@ impl Ty {
             Ty::Handle => "Handle",
             Ty::Sensor => "Sensor",
             Ty::Frame => "Frame",
-            Ty::Opts | Ty::SolverOpts | Ty::Reference => "Map",
+            Ty::Opts | Ty::SolverOpts | Ty::CalibrateOpts | Ty::Reference => "Map",
             Ty::Joints | Ty::Values => "Array",
             Ty::Unit => "()",
             Ty::Recruit
@@ -86,6 +88,7 @@ impl Ty {
             Ty::Frame => "primo.Frame",
             Ty::Opts => "primo.Options",
             Ty::SolverOpts => "primo.SolverOptions",
+            Ty::CalibrateOpts => "primo.CalibrateOptions",
             Ty::Joints => "string[]",
             Ty::Recruit => "integer|string[]",
             Ty::Values => "number[]",
@@ -385,6 +388,14 @@ pub static FUNCTIONS: &[ApiFn] = &[
         doc: "Solver settings for this recipe.",
         call: |h, a| h.solver_opts(a),
     },
+    ApiFn {
+        name: "calibrate",
+        group: Group::Solver,
+        params: &[opt("options", Ty::CalibrateOpts, "recording, frames [first, last], scale, offsets, rounds")],
+        ret: Ty::Unit,
+        doc: "Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.",
+        call: |h, a| h.calibrate_opts(a),
+    },
     // ----- math
     ApiFn {
         name: "vec3",
@@ -499,6 +510,33 @@ pub static FUNCTIONS: &[ApiFn] = &[
         doc: "Adds a line to the recipe's log (print does the same).",
         call: |h, a| h.log(a),
     },
+    ApiFn {
+        name: "has_joint",
+        group: Group::Misc,
+        params: &[req("joint", Ty::Str, "joint name or alias, case-insensitive")],
+        ret: Ty::Bool,
+        doc: "True when the skeleton has the joint: a shared recipe can adapt to skeletons without heels, fingers, ...",
+        call: |h, a| h.has_joint(a),
+    },
+    ApiFn {
+        name: "joint_dofs",
+        group: Group::Misc,
+        params: &[req("joint", Ty::Str, "joint name or alias, case-insensitive")],
+        ret: Ty::Int,
+        doc: "The joint's number of degrees of freedom (an error for an unknown joint): a recipe can give joint values only where the skeleton's joints are the ones it was written for.",
+        call: |h, a| h.joint_dofs(a),
+    },
+    ApiFn {
+        name: "osc_send",
+        group: Group::Misc,
+        params: &[
+            req("address", Ty::Str, "an OSC address starting with '/', for example \"/clarinet/bell_height\""),
+            req("values", Ty::Any, "a number, string, bool, vec3, quaternion, or an array of these (up to 64 values)"),
+        ],
+        ret: Ty::Unit,
+        doc: "Queues an OSC message, sent after the frame is solved to the session's --osc-out target (32-bit floats; vec3 as x y z, quaternion as w x y z).",
+        call: |h, a| h.osc_send(a),
+    },
 ];
 
 /// Methods of the frame object passed to `on_frame` (`frame.sensor(name)`; in Lua `frame:sensor(name)`
@@ -555,6 +593,19 @@ pub static OPTION_KEYS: &[(&str, &str, &str)] = &[
     ("active", "boolean", "start switched on (default true)"),
     ("margin", "number", "center_of_mass support: inset of the support polygon, metres (default 0.02)"),
     ("horizontal", "boolean", "center_of_mass point: only the horizontal part (default false)"),
+];
+
+/// Keys of `calibrate(options)`: (key, Lua type, doc).
+pub static CALIBRATE_KEYS: &[(&str, &str, &str)] = &[
+    ("recording", "string", "calibration trial, relative to the recipe's folder (primo run --calibration wins)"),
+    (
+        "frames",
+        "integer[]",
+        "[first, last] frame, 0-based, inclusive (default: the whole calibration trial, or the trial's first second)",
+    ),
+    ("scale", "boolean", "also fit segment scales (default false)"),
+    ("offsets", "boolean", "fit marker offsets (default true)"),
+    ("rounds", "integer", "most rounds of posture, scales, offsets (default 6)"),
 ];
 
 /// Keys of `solver(options)`: (key, Lua type, doc).

@@ -153,6 +153,11 @@ pub fn lua_definitions() -> String {
         let _ = writeln!(out, "---@field {key}? {ty} {doc}");
     }
     out.push('\n');
+    out.push_str("---Options of primo.calibrate.\n---@class primo.CalibrateOptions\n");
+    for (key, ty, doc) in api::CALIBRATE_KEYS {
+        let _ = writeln!(out, "---@field {key}? {ty} {doc}");
+    }
+    out.push('\n');
     out.push_str("---The frame passed to on_frame. Methods work as frame.sensor(name) and frame:sensor(name).\n");
     out.push_str("---@class primo.Frame\n");
     for (name, ty, doc) in api::FRAME_FIELDS {

@@ -247,6 +247,56 @@ impl<'a> Args<'a> {
     }
 }
 
+/// Messages one frame may queue with `osc_send`; more are dropped and counted (a runaway loop in a
+/// callback must not flood the network).
+pub const MAX_OSC_PER_FRAME: usize = 256;
+/// Values in one `osc_send` message.
+const MAX_OSC_VALUES: usize = 64;
+
+/// One OSC argument queued by a recipe.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OscValue {
+    Float(f32),
+    Int(i32),
+    Str(String),
+    Bool(bool),
+}
+
+/// A message queued by `osc_send`, sent by the session after the frame is solved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OscOutgoing {
+    pub address: String,
+    pub values: Vec<OscValue>,
+}
+
+fn flatten_osc(a: &Args, v: &Value, out: &mut Vec<OscValue>, depth: usize) -> Result<(), HostError> {
+    let too_many = || a.err(format!("at most {MAX_OSC_VALUES} values per message"));
+    let push = |out: &mut Vec<OscValue>, x: OscValue| {
+        if out.len() >= MAX_OSC_VALUES {
+            Err(too_many())
+        } else {
+            out.push(x);
+            Ok(())
+        }
+    };
+    match v {
+        Value::Float(x) => push(out, OscValue::Float(*x as f32)),
+        Value::Int(n) => match i32::try_from(*n) {
+            Ok(n) => push(out, OscValue::Int(n)),
+            Err(_) => push(out, OscValue::Float(*n as f32)),
+        },
+        Value::Bool(b) => push(out, OscValue::Bool(*b)),
+        Value::Str(s) => push(out, OscValue::Str(s.clone())),
+        Value::Vec3(p) => p.to_array().iter().try_for_each(|x| push(out, OscValue::Float(*x as f32))),
+        Value::Quat(q) => [q.w, q.x, q.y, q.z].iter().try_for_each(|x| push(out, OscValue::Float(*x as f32))),
+        Value::Array(items) if depth == 0 => items.iter().try_for_each(|x| flatten_osc(a, x, out, depth + 1)),
+        other => Err(a.err(format!(
+            "values must be numbers, strings, bools, vec3s, quaternions or one array of these, got {}",
+            other.describe()
+        ))),
+    }
+}
+
 /// A finite vector, or an error naming `what`.
 fn finite_vec3(func: &str, what: &str, v: DVec3) -> Result<DVec3, HostError> {
     if v.is_finite() {
@@ -403,8 +453,13 @@ pub struct Host {
     pub solver: RecipeSolverOptions,
     logs: Vec<String>,
     pub dropped_logs: u64,
+    osc_outbox: Vec<OscOutgoing>,
+    /// `osc_send` messages dropped because a frame queued more than [`MAX_OSC_PER_FRAME`].
+    pub dropped_osc: u64,
     pub devices: Vec<String>,
     pub aliases: Vec<(String, String)>,
+    /// What `calibrate(options)` asked for (the last call wins).
+    pub calibration: Option<super::RecipeCalibration>,
     /// Every file the recipe loaded (the recipe first); `files_changed` tells the recipe to copy it.
     pub files: Vec<PathBuf>,
     pub files_changed: bool,
@@ -430,8 +485,11 @@ impl Host {
             solver: RecipeSolverOptions::default(),
             logs: Vec::new(),
             dropped_logs: 0,
+            osc_outbox: Vec::new(),
+            dropped_osc: 0,
             devices: Vec::new(),
             aliases: Vec::new(),
+            calibration: None,
             files: vec![recipe_file],
             files_changed: true,
         }
@@ -975,6 +1033,44 @@ impl Host {
         std::mem::take(&mut self.logs)
     }
 
+    pub fn has_joint(&mut self, a: &Args) -> HostResult {
+        Ok(Value::Bool(self.skeleton.joint_index(a.str(0)?).is_some()))
+    }
+
+    pub fn joint_dofs(&mut self, a: &Args) -> HostResult {
+        let j = self.joint(a.func, a.str(0)?)?;
+        Ok(Value::Int(self.skeleton.joint(j).dofs.len() as i64))
+    }
+
+    /// `osc_send(address, values)`: checks the address and flattens the values now, so a bad call is
+    /// an error at its line, not a malformed packet later.
+    pub fn osc_send(&mut self, a: &Args) -> HostResult {
+        let address = a.str(0)?;
+        if !address.starts_with('/') || address.len() > 256 {
+            return Err(
+                a.err(format!("the address must start with '/' and be at most 256 characters, got '{address}'"))
+            );
+        }
+        if let Some(c) =
+            address.chars().find(|c| c.is_whitespace() || matches!(c, '#' | '*' | '?' | ',' | '[' | ']' | '{' | '}'))
+        {
+            return Err(a.err(format!("the address '{address}' contains '{c}', which OSC reserves")));
+        }
+        let mut values = Vec::new();
+        flatten_osc(a, a.value(1, "a value or an array of values")?, &mut values, 0)?;
+        if self.osc_outbox.len() >= MAX_OSC_PER_FRAME {
+            self.dropped_osc += 1;
+            return Ok(Value::Unit);
+        }
+        self.osc_outbox.push(OscOutgoing { address: address.to_string(), values });
+        Ok(Value::Unit)
+    }
+
+    /// The messages queued by `osc_send` since the last call.
+    pub fn take_osc(&mut self) -> Vec<OscOutgoing> {
+        std::mem::take(&mut self.osc_outbox)
+    }
+
     pub fn device(&mut self, a: &Args) -> HostResult {
         let uri = a.str(0)?;
         if uri.is_empty() {
@@ -983,6 +1079,57 @@ impl Host {
         if !self.devices.iter().any(|d| d == uri) {
             self.devices.push(uri.to_string());
         }
+        Ok(Value::Unit)
+    }
+
+    /// `calibrate(options)`: validates the options now (an error points at the call) and records the
+    /// request; the session calibrates before its first solved frame (see docs/calibration.md).
+    pub fn calibrate_opts(&mut self, a: &Args) -> HostResult {
+        let opts = a.map(0)?;
+        let mut c = super::RecipeCalibration::default();
+        for (key, v) in opts {
+            let bad = |expected: &str| a.err(format!("option {key} must be {expected}, got {}", v.describe()));
+            let flag = |v: &Value| match v {
+                Value::Bool(b) => Ok(*b),
+                _ => Err(bad("true or false")),
+            };
+            match key.as_str() {
+                "recording" => match v {
+                    Value::Str(s) if !s.is_empty() => c.recording = Some(s.clone()),
+                    _ => return Err(bad("a file name (relative to the recipe's folder)")),
+                },
+                "frames" => {
+                    let pair = match v {
+                        Value::Array(items) if items.len() == 2 => {
+                            let frame = |x: &Value| match x {
+                                Value::Int(n) if *n >= 0 => Some(*n as usize),
+                                Value::Float(f) if *f >= 0.0 && f.fract() == 0.0 && *f < 1e12 => Some(*f as usize),
+                                _ => None,
+                            };
+                            frame(&items[0]).zip(frame(&items[1]))
+                        }
+                        _ => None,
+                    };
+                    match pair {
+                        Some((first, last)) if first <= last => c.frames = Some((first, last)),
+                        _ => return Err(bad("[first, last]: two frame numbers from 0, first <= last")),
+                    }
+                }
+                "scale" => c.scale = flag(v)?,
+                "offsets" => c.offsets = flag(v)?,
+                "rounds" => match v {
+                    Value::Int(n) if (1..=100).contains(n) => c.rounds = Some(*n as usize),
+                    _ => return Err(bad("an integer from 1 to 100")),
+                },
+                _ => {
+                    let hint = closest(key, CALIBRATE_OPTS.iter().copied())
+                        .map(|s| format!(" (did you mean '{s}'?)"))
+                        .unwrap_or_default();
+                    return Err(a.err(format!("unknown calibrate option '{key}'{hint}")));
+                }
+            }
+        }
+        self.calibration = Some(c);
         Ok(Value::Unit)
     }
 
@@ -1258,6 +1405,16 @@ impl Host {
             .collect()
     }
 
+    /// (session task, sensor) of every live constraint whose goal follows a sensor, in creation
+    /// order (after `install`): the markers that calibration works on.
+    pub fn sensor_bindings(&self) -> Vec<(TaskHandle, String)> {
+        self.entries
+            .iter()
+            .filter(|e| !e.removed && !e.discarded)
+            .filter_map(|e| Some((e.real?, e.binding.clone()?)))
+            .collect()
+    }
+
     /// The session's task for a script id (tests and tools).
     pub fn task_handle(&self, id: u64) -> Option<TaskHandle> {
         self.entries.get(id.checked_sub(1)? as usize).and_then(|e| e.real)
@@ -1361,6 +1518,8 @@ pub const ALL_OPTIONS: [&str; 12] = [
     "horizontal",
 ];
 pub const SOLVER_OPTS: [&str; 5] = ["mode", "iterations", "tolerance", "damping", "budget_us"];
+/// Keys of `calibrate(options)`.
+pub const CALIBRATE_OPTS: [&str; 5] = ["recording", "frames", "scale", "offsets", "rounds"];
 
 fn unknown_option(func: &str, key: &str, allowed: &[&str], kind: Kind) -> HostError {
     if ALL_OPTIONS.contains(&key) || COMMON.contains(&key) {

@@ -20,7 +20,7 @@
 //! | callbacks | `on_frame(frame)`, `on_sensor_lost(name)`, `on_sensor_found(name)` |
 //! | solver | `solver(#{ mode, iterations, tolerance, damping, budget_us })` |
 //! | math | `vec3`, `quat`, `quat_axis_angle`, `lerp`, `dot`, `cross`, `normalize`, `length`, `distance`, `rotate`, `inverse`, `deg`, `rad`; `+ - *` on vectors, `q * v` rotates |
-//! | other | `log(msg)` (and `print`), `device(uri)`, `sensor_alias(alias, sensor)` |
+//! | other | `log(msg)` (and `print`), `osc_send(address, values)`, `device(uri)`, `sensor_alias(alias, sensor)` |
 //!
 //! In Lua, vectors and rotations are tables (`v.x`, `q.w`) carrying primo's metatables, so their
 //! arithmetic runs in Lua without crossing into Rust; rotations and printing still go through Rust so
@@ -68,7 +68,7 @@ mod lua_host;
 mod rhai_host;
 pub mod watch;
 
-pub use host::MissingCount;
+pub use host::{MissingCount, OscOutgoing, OscValue};
 pub use watch::{LiveRecipe, RecipeWatcher, ReloadOutcome};
 
 use crate::frame::SensorFrame;
@@ -153,6 +153,27 @@ pub struct RecipeSolverOptions {
     pub tolerance: Option<f64>,
     pub damping: Option<f64>,
     pub budget_us: Option<u64>,
+}
+
+/// What a recipe asked for with `calibrate(options)` (see docs/calibration.md): calibrate marker
+/// offsets (and segment scales) before the first solved frame, from frames `first..=last` of the
+/// calibration trial (`primo run --calibration FILE`, else `recording`, else the trial itself).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecipeCalibration {
+    /// A calibration trial, relative to the recipe's folder (the command line's wins).
+    pub recording: Option<String>,
+    /// First and last frame, 0-based, inclusive; `None`: every frame of a separate calibration
+    /// trial, or the first second of the trial itself.
+    pub frames: Option<(usize, usize)>,
+    pub scale: bool,
+    pub offsets: bool,
+    pub rounds: Option<usize>,
+}
+
+impl Default for RecipeCalibration {
+    fn default() -> Self {
+        RecipeCalibration { recording: None, frames: None, scale: false, offsets: true, rounds: None }
+    }
 }
 
 /// Sandbox budgets. Each callback (and the top level at load) gets the full operation or instruction
@@ -305,6 +326,7 @@ pub struct Recipe {
     files: Vec<PathBuf>,
     devices: Vec<String>,
     aliases: Vec<(String, String)>,
+    calibration: Option<RecipeCalibration>,
     installed: bool,
     /// What a reload needs to load the recipe again the same way.
     pub(crate) search_dirs: Vec<PathBuf>,
@@ -383,6 +405,7 @@ impl Recipe {
             files: Vec::new(),
             devices: Vec::new(),
             aliases: Vec::new(),
+            calibration: None,
             installed: false,
             search_dirs: search_dirs.to_vec(),
             limits: limits.clone(),
@@ -406,6 +429,9 @@ impl Recipe {
         }
         if self.aliases != h.aliases {
             self.aliases.clone_from(&h.aliases);
+        }
+        if self.calibration != h.calibration {
+            self.calibration.clone_from(&h.calibration);
         }
     }
 
@@ -530,6 +556,14 @@ impl Recipe {
     pub fn declared_devices(&self) -> &[String] {
         &self.devices
     }
+    /// What `calibrate(options)` asked for, if the recipe called it.
+    pub fn calibration_request(&self) -> Option<&RecipeCalibration> {
+        self.calibration.as_ref()
+    }
+    /// (session task, sensor) of every constraint whose goal follows a sensor, after `install`.
+    pub fn sensor_bindings(&self) -> Vec<(TaskHandle, String)> {
+        lock(&self.host).sensor_bindings()
+    }
     /// Aliases declared with `sensor_alias(alias, sensor)`: (alias, sensor).
     pub fn sensor_aliases(&self) -> &[(String, String)] {
         &self.aliases
@@ -537,6 +571,10 @@ impl Recipe {
     /// Lines from `log(...)` and `print(...)` since the last call.
     pub fn take_logs(&mut self) -> Vec<String> {
         lock(&self.host).take_logs()
+    }
+    /// Messages queued by `osc_send` since the last call.
+    pub fn take_osc(&mut self) -> Vec<host::OscOutgoing> {
+        lock(&self.host).take_osc()
     }
 }
 

@@ -55,6 +55,9 @@ impl Default for SessionOptions {
 /// Time spent per stage, microseconds, summed over the session.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StageCounters {
+    /// From a sample's arrival to the start of its frame (decoding and queueing; filled by the
+    /// online loop, which knows the arrival time).
+    pub acquire_us: f64,
     pub reload_us: f64,
     pub recipe_us: f64,
     pub solve_us: f64,
@@ -80,6 +83,12 @@ pub struct Session {
     pub messages: Vec<String>,
     frames: u64,
     last_time_s: Option<f64>,
+    /// Calibrated marker offsets, put back on the constraints after every hot reload.
+    calibrated_markers: Option<Vec<crate::calibrate::Marker>>,
+    /// Where `osc_send` messages go (`--osc-out`); without one they are counted in `osc_unsent`.
+    osc: Option<crate::devices::osc::RecipeOscSender>,
+    /// `osc_send` messages that had no target.
+    pub osc_unsent: u64,
 }
 
 impl Session {
@@ -108,9 +117,23 @@ impl Session {
             messages: Vec::new(),
             frames: 0,
             last_time_s: None,
+            calibrated_markers: None,
+            osc: None,
+            osc_unsent: 0,
         };
         s.refresh_params();
         Ok(s)
+    }
+
+    /// Sends the recipe's `osc_send` messages to `target` (`ADDR:PORT`).
+    pub fn set_osc_target(&mut self, target: &str) -> anyhow::Result<()> {
+        self.osc = Some(crate::devices::osc::RecipeOscSender::new(target)?);
+        Ok(())
+    }
+
+    /// Messages sent by `osc_send` so far.
+    pub fn osc_sent(&self) -> u64 {
+        self.osc.as_ref().map_or(0, |o| o.sent)
     }
 
     pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
@@ -160,6 +183,9 @@ impl Session {
             ReloadOutcome::Reloaded(generation) => {
                 self.messages.push(format!("recipe reloaded (generation {generation})"));
                 self.refresh_params();
+                if let Some(markers) = &self.calibrated_markers {
+                    crate::calibrate::apply_offsets(self.recipe.current(), &mut self.tasks, markers);
+                }
             }
             ReloadOutcome::Failed(e) => self.push_error(format!("{e} (keeping the last good recipe)")),
         }
@@ -197,9 +223,24 @@ impl Session {
             report: &self.report,
             tasks: &self.tasks,
             generation,
+            sensors: frame,
+            recipe_errors: &self.errors,
         };
         for sink in &mut self.sinks {
             sink.frame(&out)?;
+        }
+        let outgoing = self.recipe.current_mut().take_osc();
+        if !outgoing.is_empty() {
+            match &mut self.osc {
+                Some(osc) => osc.send(&outgoing),
+                None => {
+                    if self.osc_unsent == 0 {
+                        self.messages
+                            .push("osc_send: no OSC target (give --osc-out ADDR:PORT); messages are dropped".into());
+                    }
+                    self.osc_unsent += outgoing.len() as u64;
+                }
+            }
         }
         let t4 = Instant::now();
         self.stages.reload_us += (t1 - t0).as_secs_f64() * 1e6;
@@ -215,6 +256,22 @@ impl Session {
             self.errors.remove(0);
         }
         self.errors.push(e);
+    }
+
+    /// Applies a calibration before the first solved frame: the subject skeleton replaces the
+    /// session's (same joints, so every handle and index stays valid) and the calibrated offsets go on
+    /// the sensor-bound position constraints, now and after every hot reload. Returns how many
+    /// constraints got an offset.
+    pub fn apply_calibration(&mut self, result: &crate::calibrate::CalibrationResult) -> anyhow::Result<usize> {
+        if result.skeleton.joint_count() != self.skeleton.joint_count()
+            || result.skeleton.dof_count() != self.skeleton.dof_count()
+        {
+            anyhow::bail!("the calibrated skeleton does not have the session skeleton's joints and degrees of freedom");
+        }
+        self.skeleton = result.skeleton.clone();
+        let changed = crate::calibrate::apply_offsets(self.recipe.current(), &mut self.tasks, &result.markers);
+        self.calibrated_markers = Some(result.markers.clone());
+        Ok(changed)
     }
 
     /// The last solve report.

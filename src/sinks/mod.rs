@@ -29,6 +29,12 @@ pub struct FrameOut<'a> {
     pub tasks: &'a TaskSet,
     /// Recipe generation (bumped on every successful hot reload).
     pub generation: u64,
+    /// The sensor frame the posture was solved from (positions and validity), for sinks that show
+    /// the input beside the output (the viewer).
+    pub sensors: &'a crate::frame::SensorFrame,
+    /// Recipe errors so far (`file:line:col: message`), newest last, as in `Session::errors`: the
+    /// viewer shows the last one so that a failed hot reload is seen at once.
+    pub recipe_errors: &'a [String],
 }
 
 /// A consumer of solved frames.
