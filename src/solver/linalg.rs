@@ -21,11 +21,33 @@ const EPS: f64 = f64::EPSILON;
 /// 64 x 64 matrix needs about 10 sweeps, so this cap only stops pathological (non-finite) input.
 const MAX_JACOBI_SWEEPS: usize = 40;
 
+/// True when the CPU has AVX2 and FMA (checked once; `is_x86_feature_detected!` caches the answer
+/// in an atomic, so the check is one load). The kernels below then use 256-bit fused multiply-adds:
+/// the same sums in another rounding (one rounding per multiply-add instead of two), so results differ
+/// in the last bits from the SSE2/portable path, while every kernel of one path keeps the bits of the
+/// others (a Gram entry equals the `dot` of its rows) and one machine always takes the same path.
+#[inline]
+fn fast_simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// `a . b` over the common length, with four interleaved partial sums.
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above); the slices have equal lengths.
+        return unsafe { avx2::dot(a, b) };
+    }
     let a_chunks = a.chunks_exact(4);
     let b_chunks = b.chunks_exact(4);
     let mut tail = 0.0;
@@ -111,6 +133,11 @@ pub fn gram(a: &[f64], rows: usize, cols: usize, g: &mut [f64]) {
 fn dot4(v: &[f64], q0: &[f64], q1: &[f64], q2: &[f64], q3: &[f64]) -> [f64; 4] {
     let n = v.len();
     let (q0, q1, q2, q3) = (&q0[..n], &q1[..n], &q2[..n], &q3[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 and FMA; every slice has length n.
+        return unsafe { avx2::dot4(v, [q0, q1, q2, q3]) };
+    }
     let body = n / 4 * 4;
     let mut out = [0.0f64; 4];
     #[cfg(target_arch = "x86_64")]
@@ -176,8 +203,123 @@ fn dot4(v: &[f64], q0: &[f64], q1: &[f64], q2: &[f64], q3: &[f64]) -> [f64; 4] {
 fn axpy4(a: [f64; 4], x0: &[f64], x1: &[f64], x2: &[f64], x3: &[f64], y: &mut [f64]) {
     let n = y.len();
     let (x0, x1, x2, x3) = (&x0[..n], &x1[..n], &x2[..n], &x3[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 and FMA; every slice has length n.
+        unsafe { avx2::axpy4(a, [x0, x1, x2, x3], y) };
+        return;
+    }
     for j in 0..n {
         y[j] += (a[0] * x0[j] + a[1] * x1[j]) + (a[2] * x2[j] + a[3] * x3[j]);
+    }
+}
+
+/// The AVX2 + FMA kernels (see [`fast_simd`]). Each row's dot product runs on two 4-lane
+/// accumulators (elements `j..j+4` and `j+4..j+8` of each 8-element block), reduced in a fixed order,
+/// then the scalar tail; [`avx2::dot`] and [`avx2::dot4`] do exactly the same operations per row, so
+/// they give the same bits.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn reduce(lo: __m256d, hi: __m256d) -> f64 {
+        let sum = _mm256_add_pd(lo, hi);
+        let pair = _mm_add_pd(_mm256_castpd256_pd128(sum), _mm256_extractf128_pd(sum, 1));
+        let high = _mm_unpackhi_pd(pair, pair);
+        _mm_cvtsd_f64(_mm_add_sd(pair, high))
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `a` and `b` must have the same length.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn dot(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len();
+        let body = n / 8 * 8;
+        let (pa, pb) = (a.as_ptr(), b.as_ptr());
+        let mut lo = _mm256_setzero_pd();
+        let mut hi = _mm256_setzero_pd();
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 8 <= body <= n for both slices.
+            unsafe {
+                lo = _mm256_fmadd_pd(_mm256_loadu_pd(pa.add(j)), _mm256_loadu_pd(pb.add(j)), lo);
+                hi = _mm256_fmadd_pd(_mm256_loadu_pd(pa.add(j + 4)), _mm256_loadu_pd(pb.add(j + 4)), hi);
+            }
+            j += 8;
+        }
+        let mut out = reduce(lo, hi);
+        for k in body..n {
+            out = a[k].mul_add(b[k], out);
+        }
+        out
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; every `q` must be as long as `v`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn dot4(v: &[f64], q: [&[f64]; 4]) -> [f64; 4] {
+        let n = v.len();
+        let body = n / 8 * 8;
+        let vp = v.as_ptr();
+        let qp = [q[0].as_ptr(), q[1].as_ptr(), q[2].as_ptr(), q[3].as_ptr()];
+        let mut lo = [_mm256_setzero_pd(); 4];
+        let mut hi = [_mm256_setzero_pd(); 4];
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 8 <= body <= n for v and every q.
+            unsafe {
+                let x_lo = _mm256_loadu_pd(vp.add(j));
+                let x_hi = _mm256_loadu_pd(vp.add(j + 4));
+                for k in 0..4 {
+                    lo[k] = _mm256_fmadd_pd(_mm256_loadu_pd(qp[k].add(j)), x_lo, lo[k]);
+                    hi[k] = _mm256_fmadd_pd(_mm256_loadu_pd(qp[k].add(j + 4)), x_hi, hi[k]);
+                }
+            }
+            j += 8;
+        }
+        let mut out = [0.0f64; 4];
+        for k in 0..4 {
+            let mut sum = reduce(lo[k], hi[k]);
+            for i in body..n {
+                sum = q[k][i].mul_add(v[i], sum);
+            }
+            out[k] = sum;
+        }
+        out
+    }
+
+    /// `y += a[0] x[0] + a[1] x[1] + a[2] x[2] + a[3] x[3]`.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; every `x` must be as long as `y`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn axpy4(a: [f64; 4], x: [&[f64]; 4], y: &mut [f64]) {
+        let n = y.len();
+        let body = n / 4 * 4;
+        let yp = y.as_mut_ptr();
+        let xp = [x[0].as_ptr(), x[1].as_ptr(), x[2].as_ptr(), x[3].as_ptr()];
+        let av = [_mm256_set1_pd(a[0]), _mm256_set1_pd(a[1]), _mm256_set1_pd(a[2]), _mm256_set1_pd(a[3])];
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 4 <= body <= n for y and every x.
+            unsafe {
+                let mut acc = _mm256_loadu_pd(yp.add(j));
+                for k in 0..4 {
+                    acc = _mm256_fmadd_pd(av[k], _mm256_loadu_pd(xp[k].add(j)), acc);
+                }
+                _mm256_storeu_pd(yp.add(j), acc);
+            }
+            j += 4;
+        }
+        for i in body..n {
+            let mut acc = y[i];
+            for k in 0..4 {
+                acc = a[k].mul_add(x[k][i], acc);
+            }
+            y[i] = acc;
+        }
     }
 }
 
