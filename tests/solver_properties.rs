@@ -997,3 +997,46 @@ fn timing_n54_levels_6_9_2_12() {
         println!("{name}: {best:.2} us per step (best of 5 x {iterations})");
     }
 }
+
+/// Levels with more rows than degrees of freedom (a full marker set on one level) take the solver's
+/// `Jt^T Jt` path; the step, the ranks and the priorities still match the null-space oracle (the
+/// same 1e-9 relative tolerance), for every damping law, with a tall level first, in the middle or
+/// last.
+#[test]
+fn tall_levels_match_the_oracle() {
+    let mut rng = Rng(41);
+    let damping_laws = [
+        StepParams::default(),
+        StepParams { damping: Damping::Continuous { max: 0.2, region: 1.5 }, ..StepParams::default() },
+        StepParams { damping: Damping::Constant(0.1), ..StepParams::default() },
+        StepParams { damping: Damping::Constant(0.0), ..StepParams::default() },
+    ];
+    for case_index in 0..120 {
+        let n = rng.range(4, 14);
+        let level_count = rng.range(1, 4);
+        let tall = case_index % level_count.max(1);
+        let levels = (0..level_count)
+            .map(|i| {
+                let m = if i == tall { rng.range(n + 1, 2 * n + 4) } else { rng.range(1, 4) };
+                random_level(&mut rng, n, m)
+            })
+            .collect();
+        let case = Case { n, levels };
+        let params = damping_laws[case_index % damping_laws.len()];
+        let mut solver = PrioritySolver::new();
+        let stack = stack_of(&case, case.levels.len());
+        let got = run(&mut solver, &stack, &Joints::free(case.n), &params);
+        let expected = oracle_free(&case, case.levels.len(), None, &params);
+        let scale = expected.dq.norm().max(1e-3);
+        assert!(
+            distance(&got.dq, expected.dq.as_slice()) <= 1e-9 * scale,
+            "case {case_index} (n {n}, tall level {tall}, {:?}): |dq - oracle| = {:e}, |oracle| = {:e}",
+            params.damping,
+            distance(&got.dq, expected.dq.as_slice()),
+            expected.dq.norm()
+        );
+        for i in 0..case.levels.len() {
+            assert_eq!(solver.level_rank(i), expected.rank[i], "case {case_index}, level {i}: rank");
+        }
+    }
+}

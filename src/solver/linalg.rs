@@ -439,7 +439,7 @@ pub fn cholesky_solve(r: &[f64], m: usize, b: &mut [f64]) {
 
 /// Largest matrix [`symmetric_eigen`] decomposes with the tridiagonal QL method (its scratch lives
 /// on the stack); larger ones go to the cyclic Jacobi method.
-const QL_MAX: usize = 64;
+const QL_MAX: usize = 512;
 
 /// Eigen-decomposition of a small symmetric matrix.
 ///

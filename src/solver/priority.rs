@@ -344,6 +344,15 @@ pub struct PrioritySolver {
     solution: Vec<f64>,
     /// The projected posture term (`n`).
     posture: Vec<f64>,
+    /// `Jt^T Jt` (`n x n`) for levels with more rows than degrees of freedom, destroyed by the
+    /// eigen-solver; its eigenvectors as rows (`n x n`) and eigenvalues (`n`).
+    normal: Vec<f64>,
+    normal_vectors: Vec<f64>,
+    normal_values: Vec<f64>,
+    /// `Jt^T dx_hat` (`n`).
+    gradient: Vec<f64>,
+    /// A left singular vector `Jt v / sigma` (`m`).
+    left: Vec<f64>,
 }
 
 impl PrioritySolver {
@@ -381,6 +390,13 @@ impl PrioritySolver {
         grow(&mut self.sigma, max_rows, 0.0);
         grow(&mut self.compensated, max_rows, 0.0);
         grow(&mut self.solution, max_rows, 0.0);
+        if max_rows > n {
+            grow(&mut self.normal, n * n, 0.0);
+            grow(&mut self.normal_vectors, n * n, 0.0);
+            grow(&mut self.normal_values, n, 0.0);
+            grow(&mut self.gradient, n, 0.0);
+            grow(&mut self.left, max_rows, 0.0);
+        }
     }
 
     /// One linearised step.
@@ -612,8 +628,12 @@ impl PrioritySolver {
         self.basis.len - start
     }
 
-    /// The level's solution and basis from the eigen-decomposition of its Gram matrix.
+    /// The level's solution and basis from the eigen-decomposition of its Gram matrix, or of
+    /// `Jt^T Jt` when the level has more rows than there are degrees of freedom.
     fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64) {
+        if m > n {
+            return self.solve_level_normal(m, n, params, noise);
+        }
         let restricted = &self.restricted_jacobian[..m * n];
         let eigenvectors = &mut self.eigenvectors[..m * m];
         linalg::symmetric_eigen(&mut self.gram[..m * m], m, Some(&mut *eigenvectors), &mut self.eigenvalues[..m]);
@@ -663,6 +683,69 @@ impl PrioritySolver {
             }
         }
         (rank, sigma_min)
+    }
+
+    /// A tall level (`m > n` rows, for example every marker of a full marker set on one level): the
+    /// same damped solution and basis from the eigen-decomposition of the `n x n` matrix
+    /// `N = Jt^T Jt` instead of the `m x m` Gram matrix, `O(n^3 + m n^2)` instead of `O(m^3)`. Its
+    /// eigenvalues are the squared singular values and its eigenvectors the right singular vectors
+    /// `v_k`, so `w_k = Jt^T u_k = sigma_k v_k` and `u_k . dx_hat = v_k . (Jt^T dx_hat) / sigma_k`: the
+    /// step `sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)` becomes
+    /// `sum_k v_k (v_k . g) / (sigma_k^2 + lambda_k^2)` with `g = Jt^T dx_hat`, and the basis gets the
+    /// unit `v_k` above the rank threshold. Both matrices square the condition number, so the two
+    /// paths resolve the same singular values. The smallest singular value of an `m x n` level with
+    /// `m > n` is 0.
+    fn solve_level_normal(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64) {
+        let restricted = &self.restricted_jacobian[..m * n];
+        let normal = &mut self.normal[..n * n];
+        normal.fill(0.0);
+        // Upper triangle by rank-one updates, one contiguous axpy per nonzero entry, then mirrored.
+        for row in restricted.chunks_exact(n) {
+            for (a, &ra) in row.iter().enumerate() {
+                if ra != 0.0 {
+                    linalg::axpy(ra, &row[a..], &mut normal[a * n + a..(a + 1) * n]);
+                }
+            }
+        }
+        for a in 0..n {
+            for b in a + 1..n {
+                normal[b * n + a] = normal[a * n + b];
+            }
+        }
+        let vectors = &mut self.normal_vectors[..n * n];
+        let values = &mut self.normal_values[..n];
+        linalg::symmetric_eigen(normal, n, Some(&mut *vectors), values);
+        let gradient = &mut self.gradient[..n];
+        gradient.fill(0.0);
+        linalg::mat_t_vec_add(restricted, n, &self.compensated[..m], gradient);
+        let sigma_max = values.first().map_or(0.0, |v| v.max(0.0).sqrt());
+        let threshold = params.rank_abs.max(params.rank_rel * sigma_max);
+
+        let dq = &mut self.dq[..n];
+        let start = self.basis.len;
+        let mut rank = 0;
+        for (v, &value) in vectors.chunks_exact(n).zip(values.iter()) {
+            let s = value.max(0.0).sqrt();
+            if s.is_nan() || s <= noise {
+                continue;
+            }
+            let lambda_squared = params.damping.lambda_squared(s);
+            if lambda_squared > 0.0 || s >= threshold {
+                let coefficient = linalg::dot(v, gradient) / (s * s + lambda_squared);
+                linalg::axpy(coefficient, v, dq);
+            }
+            if s >= threshold {
+                // The rounding of v along the old basis is bounded through u = Jt v / sigma, as on
+                // the Gram path.
+                let left = &mut self.left[..m];
+                linalg::mat_vec(restricted, n, v, left);
+                let inherited: f64 = left.iter().zip(&self.row_norm[..m]).map(|(u, r)| (u / s).abs() * r).sum();
+                if self.basis.append(n, start, v, 1.0, inherited / s, 0.5) {
+                    rank += 1;
+                }
+            }
+        }
+        (rank, 0.0)
     }
 
     /// Number of levels solved by the last step (0 before any, or after a non-finite one).
