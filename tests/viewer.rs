@@ -271,6 +271,163 @@ fn serves_a_finished_run() {
     assert_eq!(s["frame_count"], 25);
 }
 
+/// What the live viewer computed for each frame: its constraint messages (as streamed), the same
+/// points at full precision, and the posture (as the run's BVH would hold it).
+#[derive(Default)]
+struct LiveLog {
+    msgs: Vec<Vec<viewer::messages::ConstraintMsg>>,
+    points: Vec<Vec<LivePoints>>,
+    postures: Vec<Posture>,
+}
+
+/// A constraint's id, goal point and effector point in one frame, at full precision.
+type LivePoints = (u64, Option<glam::DVec3>, Option<glam::DVec3>);
+
+/// A sink that records what [`viewer::live_sink`] would stream, through the same functions.
+struct LiveRecorder {
+    up: primo::skeleton::UpAxis,
+    log: Arc<std::sync::Mutex<LiveLog>>,
+}
+
+impl primo::sinks::Sink for LiveRecorder {
+    fn frame(&mut self, out: &primo::sinks::FrameOut) -> anyhow::Result<()> {
+        let msgs = viewer::messages::constraint_msgs(out.report, out.tasks, out.fk, self.up);
+        let points = out
+            .report
+            .tasks
+            .iter()
+            .map(|t| {
+                let (g, e) = out
+                    .tasks
+                    .get(t.handle)
+                    .map(|task| viewer::messages::constraint_points(task, out.fk, self.up))
+                    .unwrap_or((None, None));
+                (t.handle.to_bits(), g, e)
+            })
+            .collect();
+        let mut log = self.log.lock().unwrap_or_else(|e| e.into_inner());
+        log.msgs.push(msgs);
+        log.points.push(points);
+        log.postures.push(out.posture.clone());
+        Ok(())
+    }
+    fn finish(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+    fn describe(&self) -> String {
+        "live recorder".into()
+    }
+}
+
+/// A short run writes a report whose constraints carry the goal and effector points of the live
+/// viewer (to the report's 1 µm rounding), and `primo view` serves them in its frames exactly as the
+/// live stream does, so playback draws the same error lines; a killed run's report is still repaired.
+#[test]
+fn finished_run_frames_carry_the_live_constraint_points() {
+    let dir = temp_dir("report-points");
+    let skeleton = humanoid();
+    let recording = sample();
+    let mut session = clarinet_session(&skeleton, recording.up);
+    let report_path = dir.join("run.json");
+    // As `primo run --report` creates it: without the up axis, which it infers.
+    session.add_sink(Box::new(primo::sinks::ReportJson::create(&report_path, recording.rate_hz).expect("report")));
+    let log = Arc::new(std::sync::Mutex::new(LiveLog::default()));
+    session.add_sink(Box::new(LiveRecorder { up: recording.up, log: log.clone() }));
+    let names: Arc<[String]> = recording.sensor_names.clone().into();
+    let n = 120.min(recording.frame_count());
+    for f in 0..n {
+        session.process(&SensorFrame::from_recording(&recording, &names, f)).expect("frame solves");
+    }
+    session.finish().expect("sinks finish");
+    let log = log.lock().unwrap_or_else(|e| e.into_inner());
+    assert_eq!(log.points.len(), n);
+
+    let report = primo::plot::Report::from_path(&report_path).expect("report reads");
+    assert!(!report.repaired && report.summary.is_some());
+    assert_eq!(report.frames.len(), n);
+    // Half the rounding step, and a little for the decimal text.
+    let tol = 0.5e-6 + 1e-12;
+    let mut kinds_with_points = std::collections::BTreeSet::new();
+    let mut compared = 0;
+    for (f, live) in report.frames.iter().zip(&log.points) {
+        assert_eq!(f.constraints.len(), live.len());
+        for (c, (id, goal, effector)) in f.constraints.iter().zip(live) {
+            assert_eq!(c.id, *id);
+            for (what, written, live) in [("goal", c.goal_m, *goal), ("effector", c.effector_m, *effector)] {
+                match (written, live) {
+                    (Some(w), Some(l)) => {
+                        let d = (glam::DVec3::from_array(w) - l).abs().max_element();
+                        assert!(d <= tol, "frame {} {} {what}: report {w:?}, live {l:?}", f.frame, c.label());
+                        compared += 1;
+                    }
+                    (None, None) => {}
+                    (w, l) => panic!("frame {} {} {what}: report {w:?}, live {l:?}", f.frame, c.label()),
+                }
+            }
+            if c.goal_m.is_some() && c.effector_m.is_some() {
+                kinds_with_points.insert(c.kind.clone().unwrap_or_default());
+            }
+        }
+    }
+    for kind in ["position", "fix_position", "center_of_mass"] {
+        assert!(kinds_with_points.contains(kind), "{kind} has points: {kinds_with_points:?}");
+    }
+    assert!(compared > 1000, "{compared} points compared");
+    // A kind without points writes none.
+    let text = std::fs::read_to_string(&report_path).expect("report text");
+    let first: serde_json::Value =
+        serde_json::from_str(text.lines().nth(2).expect("first frame line").trim_end_matches(',')).expect("frame JSON");
+    for c in first["constraints"].as_array().expect("constraints") {
+        if ["orientation", "joint_target", "posture"].contains(&c["kind"].as_str().unwrap_or("")) {
+            assert!(c.get("goal_m").is_none() && c.get("effector_m").is_none(), "{c}");
+        }
+    }
+
+    // Playback serves the live messages' points (both rounded to 0.1 mm for the page).
+    let run = viewer::recorded::RecordedRun {
+        skeleton: &skeleton,
+        postures: &log.postures,
+        rate_hz: recording.rate_hz,
+        up: recording.up,
+        report: Some(&report),
+        recording: Some(&recording),
+        support_joints: viewer::recorded::default_support_joints(&skeleton),
+    };
+    let (_, frames) = viewer::recorded::recorded_frames(&run, "run", false);
+    assert_eq!(frames.len(), n);
+    let mut lines = 0;
+    for (frame, live) in frames.iter().zip(&log.msgs) {
+        assert_eq!(frame.constraints.len(), live.len());
+        for (r, l) in frame.constraints.iter().zip(live) {
+            assert_eq!((r.id, r.level, &r.kind), (l.id, l.level, &l.kind));
+            for (served, streamed) in [(r.goal_m, l.goal_m), (r.effector_m, l.effector_m)] {
+                assert_eq!(served.is_some(), streamed.is_some(), "{} in frame {}", l.name, frame.index);
+                if let (Some(a), Some(b)) = (served, streamed) {
+                    // Equal, but for a value within the report's 1 µm of a 0.1 mm rounding boundary,
+                    // which rounds to the neighbouring 0.1 mm (one step, plus f32 spacing near 2 m).
+                    let d = (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max);
+                    assert!(d <= 1.0e-4 + 4.0e-7, "{} in frame {}: served {a:?}, streamed {b:?}", l.name, frame.index);
+                }
+            }
+            lines += usize::from(r.goal_m.is_some() && r.effector_m.is_some() && r.active);
+        }
+    }
+    assert!(lines > n, "{lines} constraint lines in {n} frames");
+
+    // A run killed mid-frame: the report is closed after its last whole frame, points and all.
+    // Frame 60 is line 62 (after the format and the frames' opening lines).
+    let cut = text.lines().take(62).map(|l| l.len() + 1).sum::<usize>() + 40;
+    let killed = dir.join("killed.json");
+    std::fs::write(&killed, &text[..cut]).expect("written");
+    assert!(primo::sinks::repair_report(&killed).expect("repairs"));
+    let repaired = primo::plot::Report::from_path(&killed).expect("repaired report reads");
+    assert_eq!(repaired.frames.len(), 60);
+    let as_json = |r: &primo::plot::Report| serde_json::to_value(&r.frames[59].constraints).expect("JSON");
+    assert_eq!(as_json(&repaired), as_json(&report));
+    assert!(repaired.frames[59].constraints.iter().any(|c| c.goal_m.is_some() && c.effector_m.is_some()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The reference video is served whole and by byte ranges (for seeking).
 #[test]
 fn serves_the_video_by_ranges() {

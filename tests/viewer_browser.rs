@@ -1,7 +1,9 @@
 //! The viewer in a real browser: `primo run --view` on the bundled sample with a watched copy of the
 //! clarinet recipe, and `web/tests/viewer.spec.mjs` driving headless Chromium through playwright-core
 //! (page loads, skeleton pixels on a screenshot, frames stream, the panel follows recipe reloads and
-//! errors). Skips with a message when Chromium, node or `web/node_modules` is missing, except under CI
+//! errors); and `primo view` of a short run with a reference video that Chromium itself recorded
+//! (`web/tests/video.spec.mjs`: MediaRecorder on a canvas, no ffmpeg), whose element must follow the
+//! timeline. Skips with a message when Chromium, node or `web/node_modules` is missing, except under CI
 //! (the `CI` variable set), where that is a failure.
 
 use std::io::Read;
@@ -39,6 +41,124 @@ impl Drop for Primo {
     }
 }
 
+/// One browser test at a time: both drive Chromium on software WebGL, and the video test measures
+/// timings that a second browser on a two-core machine would blur.
+static BROWSER: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn browser_lock() -> std::sync::MutexGuard<'static, ()> {
+    BROWSER.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Chromium's path, or why the browser tests cannot run (a failure under CI).
+fn chromium_or_skip(test: &str) -> Option<PathBuf> {
+    let chromium =
+        std::env::var_os("CHROMIUM").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("/usr/bin/chromium"));
+    if let Some(why) = missing_prerequisite(&chromium) {
+        if std::env::var_os("CI").is_some() {
+            panic!("the browser test cannot run under CI: {why}");
+        }
+        eprintln!("skipped: {test}: {why}");
+        return None;
+    }
+    Some(chromium)
+}
+
+/// Runs `node ARGS` with the environment, bounded by `limit`: (exit status, None when it ran past
+/// the limit; its stdout and stderr).
+fn node(args: &[&std::ffi::OsStr], envs: &[(&str, &std::ffi::OsStr)], limit: Duration) -> (Option<bool>, String) {
+    let mut child = Command::new("node")
+        .args(args)
+        .envs(envs.iter().copied())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node starts");
+    // Drained on threads, so that a chatty script never blocks on a full pipe.
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut text = String::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_string(&mut text);
+            }
+            text
+        })
+    };
+    let out = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let err = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("node status") {
+            break Some(s.success());
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let text = out.join().unwrap_or_default() + &err.join().unwrap_or_default();
+    (status, text)
+}
+
+/// The reference video in a real browser: Chromium records a 7 s WebM of a canvas whose colour
+/// encodes its time; `primo view` plays a 6 s run with it at offset 0.5 s; the page must load it,
+/// seek it to frame time + offset when scrubbed (showing that picture), keep it in step while
+/// playing, pause it with the timeline and follow the speed.
+#[test]
+fn reference_video_in_headless_chromium() {
+    let Some(chromium) = chromium_or_skip("viewer video browser test") else { return };
+    let _one_browser = browser_lock();
+    let dir = std::env::temp_dir().join(format!("primo-viewer-video-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let out_dir = root().join("target/viewer-browser");
+    let spec = root().join("web/tests/video.spec.mjs");
+    let webm = dir.join("reference.webm");
+    let envs = [("CHROMIUM", chromium.as_os_str()), ("PRIMO_OUT", out_dir.as_os_str())];
+    let (made, log) = node(&[spec.as_os_str(), "make".as_ref(), webm.as_os_str()], &envs, Duration::from_secs(120));
+    eprintln!("{log}");
+    assert_eq!(made, Some(true), "Chromium did not record the WebM:\n{log}");
+
+    let (bvh, report) = (dir.join("run.bvh"), dir.join("run.json"));
+    let solved = Command::new(env!("CARGO_BIN_EXE_primo"))
+        .arg("run")
+        .arg(root().join("scripts/clarinet.rhai"))
+        .args(["--online", "--quiet", "--frames", "600", "--bvh"])
+        .arg(&bvh)
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .expect("primo run starts");
+    assert!(solved.status.success(), "primo run failed:\n{}", String::from_utf8_lossy(&solved.stderr));
+
+    let addr = format!("127.0.0.1:{}", free_port());
+    let log_path = dir.join("primo.log");
+    let child = Command::new(env!("CARGO_BIN_EXE_primo"))
+        .arg("view")
+        .arg(&bvh)
+        .arg("--report")
+        .arg(&report)
+        .args(["--addr", &addr, "--video-offset", "0.5", "--video"])
+        .arg(&webm)
+        .env("PRIMO_WEB_DIR", root().join("web"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(std::fs::File::create(&log_path).expect("log file")))
+        .spawn()
+        .expect("primo view starts");
+    let mut primo = Primo(child);
+    let url = std::ffi::OsString::from(format!("http://{addr}/"));
+    let envs = [envs[0], envs[1], ("PRIMO_URL", url.as_os_str()), ("PRIMO_VIDEO_OFFSET", "0.5".as_ref())];
+    let (status, report_text) = node(&[spec.as_os_str(), "check".as_ref()], &envs, Duration::from_secs(180));
+    let _ = primo.0.kill();
+    let _ = primo.0.wait();
+    let primo_log = std::fs::read_to_string(&log_path).unwrap_or_default();
+    eprintln!("{report_text}\nscreenshots in {}\nprimo's log:\n{primo_log}", out_dir.display());
+    assert!(status.is_some(), "the video browser test did not finish in 180 s");
+    assert_eq!(status, Some(true), "the video browser test failed:\n{report_text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn free_port() -> u16 {
     let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
     l.local_addr().expect("address").port()
@@ -46,15 +166,8 @@ fn free_port() -> u16 {
 
 #[test]
 fn viewer_page_in_headless_chromium() {
-    let chromium =
-        std::env::var_os("CHROMIUM").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("/usr/bin/chromium"));
-    if let Some(why) = missing_prerequisite(&chromium) {
-        if std::env::var_os("CI").is_some() {
-            panic!("the browser test cannot run under CI: {why}");
-        }
-        eprintln!("skipped: viewer browser test: {why}");
-        return;
-    }
+    let Some(chromium) = chromium_or_skip("viewer browser test") else { return };
+    let _one_browser = browser_lock();
     let dir = std::env::temp_dir().join(format!("primo-viewer-browser-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");

@@ -351,16 +351,37 @@ function setupVideo(scene) {
   $('video-info').textContent = `${scene.video.name}, offset ${videoOffset} s`;
 }
 
-/** Keeps the video within a quarter second of the frame time (a hard seek only when it drifted). */
+/** Drift allowed while playing before the page seeks the video (seeking stutters, so not each frame). */
+const VIDEO_PLAYING_SLACK_S = 0.25;
+/** Drift allowed while paused: a paused picture must be the frame's (less than a frame of 60 fps video). */
+const VIDEO_PAUSED_SLACK_S = 0.01;
+
+/** Keeps the video at frame time + offset: within a quarter second while playing (a hard seek only
+ *  when it drifted further, and never while a seek is still running), exactly while paused. */
 function syncVideo(timeS, playing, rate) {
   if (!state.scene?.video || !(video.readyState >= 1)) return;
   const want = timeS + videoOffset;
-  if (want < 0 || (Number.isFinite(video.duration) && want > video.duration)) { video.pause(); return; }
-  if (Math.abs(video.currentTime - want) > 0.25) video.currentTime = want;
-  video.playbackRate = rate;
-  if (playing && video.paused) video.play().catch(() => {});
+  // Paused first, so that a seek below lands on a paused video.
   if (!playing && !video.paused) video.pause();
+  if (want < 0 || (Number.isFinite(video.duration) && want > video.duration)) { video.pause(); return; }
+  // A video without a duration field (a MediaRecorder WebM reports Infinity) is only known to be over
+  // once it ended: play() would restart it from 0, so it waits at its end.
+  if (video.ended && want >= video.currentTime) return;
+  const slack = playing ? VIDEO_PLAYING_SLACK_S : VIDEO_PAUSED_SLACK_S;
+  if (!video.seeking && Math.abs(video.currentTime - want) > slack) video.currentTime = want;
+  if (video.playbackRate !== rate) video.playbackRate = rate;
+  if (playing && video.paused) video.play().catch(() => {});
 }
+
+/** The video's first sync: its metadata usually arrives after the first frame was shown. */
+function resyncVideo() {
+  const f = timeline.frames[timeline.index];
+  if (f) syncVideo(f.time_s, timeline.playing, timeline.speed);
+  else if (state.lastFrame && state.scene?.mode === 'live') syncVideo(state.lastFrame.time_s, true, 1);
+}
+video.addEventListener('loadedmetadata', resyncVideo);
+// A scrub while a seek was still running was skipped (see syncVideo): catch up when it lands.
+video.addEventListener('seeked', () => { if (!timeline.playing) resyncVideo(); });
 
 // ---------------------------------------------------------------- live stream
 function connectLive() {

@@ -144,7 +144,7 @@ fn add_file_sinks(
         session.add_sink(Box::new(PositionsCsv::create(p, skeleton, rate_hz)?));
     }
     if let Some(p) = report {
-        session.add_sink(Box::new(ReportJson::create(p, rate_hz)?));
+        session.add_sink(Box::new(ReportJson::create(p, rate_hz)?.with_up(session.options.up)));
     }
     Ok(())
 }

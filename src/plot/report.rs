@@ -56,6 +56,13 @@ pub struct ConstraintRecord {
     pub residual: Option<f64>,
     pub active: bool,
     pub within_tolerance: bool,
+    /// World goal point after the solve, metres (rounded to 1 µm); `None` for kinds without one and
+    /// in reports written before these points were added.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal_m: Option<[f64; 3]>,
+    /// World effector point after the solve, metres: the other end of the viewer's error line.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub effector_m: Option<[f64; 3]>,
 }
 
 /// Session totals, as written by [`crate::sinks::RunSummary`].

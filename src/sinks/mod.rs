@@ -10,7 +10,7 @@
 
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
-use crate::skeleton::Skeleton;
+use crate::skeleton::{Skeleton, UpAxis};
 use crate::solver::{SolveReport, SolveStatus};
 use crate::tasks::TaskSet;
 use anyhow::Context;
@@ -180,8 +180,12 @@ impl RunSummary {
 }
 
 /// The `--report OUT.json` sink: `{"frames": [ {frame, time_s, status, iterations, time_us,
-/// generation, constraints: [{id, name, kind, level, residual, active, within_tolerance}]} ...],
-/// "summary": {...}}`.
+/// generation, constraints: [{id, name, kind, level, residual, active, within_tolerance, goal_m,
+/// effector_m}]} ...], "summary": {...}}`. `goal_m` and `effector_m` are the constraint's world goal
+/// point and effector point after the solve (metres, rounded to 1 µm), the points the live viewer draws
+/// its error lines between (see [`crate::viewer::messages::constraint_points`]); they are left out for
+/// kinds without points, so readers that predate them are unaffected. Each frame stays one line, as
+/// [`close_unfinished_report`] needs.
 pub struct ReportJson {
     path: PathBuf,
     out: BufWriter<File>,
@@ -189,6 +193,9 @@ pub struct ReportJson {
     summary: RunSummary,
     rows_since_flush: usize,
     flush_every: usize,
+    /// The world's up axis, which the centre-of-mass points depend on (floor projections, support
+    /// polygon): given with [`ReportJson::with_up`], else inferred at the first frame.
+    up: Option<UpAxis>,
 }
 
 impl ReportJson {
@@ -205,20 +212,59 @@ impl ReportJson {
             summary: RunSummary::default(),
             rows_since_flush: 0,
             flush_every,
+            up: None,
         })
     }
+
+    /// Sets the world's up axis (the session's `SessionOptions::up`) instead of inferring it.
+    pub fn with_up(mut self, up: UpAxis) -> Self {
+        self.up = Some(up);
+        self
+    }
+}
+
+/// The world's up axis as the session set it up: the session turns the root so that the skeleton's
+/// up axis points along the world's ([`crate::session::align_up`]), so the root's rotation since the
+/// rest pose carries `skeleton.up` to the world's up, give or take the performer's lean, which snapping
+/// to the nearest axis removes. Used when the sink was not told the axis.
+fn inferred_up(skeleton: &Skeleton, fk: &FkBuffer) -> UpAxis {
+    if skeleton.joint_count() == 0 || fk.world_from_joint.is_empty() {
+        return skeleton.up;
+    }
+    let mut rest = FkBuffer::new(skeleton);
+    crate::kinematics::forward_kinematics(skeleton, &Posture::rest(skeleton), &mut rest);
+    let turn = fk.world_from_joint[0].quat() * rest.world_from_joint[0].quat().inverse();
+    let v = turn * skeleton.up.vector();
+    if !v.is_finite() {
+        skeleton.up
+    } else if v.x.abs() >= v.y.abs() && v.x.abs() >= v.z.abs() {
+        UpAxis::X
+    } else if v.y.abs() >= v.z.abs() {
+        UpAxis::Y
+    } else {
+        UpAxis::Z
+    }
+}
+
+/// A point in metres rounded to 1 µm for the report (well below what capture resolves, and it keeps
+/// each number to a few characters); `None` when not finite, so that the file stays valid JSON.
+fn report_point(p: Option<glam::DVec3>) -> Option<[f64; 3]> {
+    let p = p.filter(|p| p.is_finite())?;
+    let r = |v: f64| (v * 1e6).round() / 1e6;
+    Some([r(p.x), r(p.y), r(p.z)])
 }
 
 impl Sink for ReportJson {
     fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
         self.summary.add(o.report);
+        let up = *self.up.get_or_insert_with(|| inferred_up(o.skeleton, o.fk));
         let constraints: Vec<serde_json::Value> = o
             .report
             .tasks
             .iter()
             .map(|t| {
                 let task = o.tasks.get(t.handle);
-                serde_json::json!({
+                let mut c = serde_json::json!({
                     "id": t.handle.to_bits(),
                     "name": task.and_then(|x| x.name.clone()),
                     "kind": task.map(|x| x.kind.kind_name()),
@@ -226,7 +272,18 @@ impl Sink for ReportJson {
                     "residual": finite_or_null(t.residual),
                     "active": t.active,
                     "within_tolerance": t.within_tolerance,
-                })
+                });
+                // The same points as the live viewer's frames, at full precision before rounding.
+                let (goal, effector) =
+                    task.map(|x| crate::viewer::messages::constraint_points(x, o.fk, up)).unwrap_or((None, None));
+                if let Some(map) = c.as_object_mut() {
+                    for (key, p) in [("goal_m", goal), ("effector_m", effector)] {
+                        if let Some(p) = report_point(p) {
+                            map.insert(key.to_string(), serde_json::json!(p));
+                        }
+                    }
+                }
+                c
             })
             .collect();
         let frame = serde_json::json!({

@@ -1,7 +1,8 @@
 //! Frames of a finished run for `primo view`: postures from the run's BVH through forward kinematics,
 //! sensors from the recording, and the constraints' residuals, iterations and generations from the
-//! report. A report does not hold goal points, so recorded frames draw no constraint lines; the
-//! panel still lists every constraint by level with its residual.
+//! report, with each constraint's goal and effector points, so that the page draws the same error
+//! lines as in a live session (a report written before those points were added draws none; the
+//! panel still lists every constraint by level with its residual).
 
 use super::messages::{self, ConstraintInfo, FrameMsg, SceneMsg};
 use crate::kinematics::{forward_kinematics, FkBuffer};
@@ -101,8 +102,8 @@ pub fn recorded_frames(run: &RecordedRun, title: &str, with_rotations: bool) -> 
                     residual: c.residual,
                     active: c.active,
                     within: c.within_tolerance,
-                    goal_m: None,
-                    effector_m: None,
+                    goal_m: c.goal_m.map(|p| messages::point(glam::DVec3::from_array(p))),
+                    effector_m: c.effector_m.map(|p| messages::point(glam::DVec3::from_array(p))),
                 })
                 .collect();
         }
