@@ -114,12 +114,7 @@ pub fn fit_scales(
     // A faint pull of the mean to 1, so a problem without any marker still has one solution.
     let anchor = (1e-6 * f as f64).sqrt();
     add_row(&[(mean, anchor)], anchor);
-    let mut r = vec![0.0; unknowns * unknowns];
-    let trace: f64 = (0..unknowns).map(|i| ata[i * unknowns + i]).sum::<f64>() / unknowns as f64;
-    if !cholesky(&ata, unknowns, 1e-12 * trace.max(1e-12), &mut r) {
-        return None;
-    }
-    cholesky_solve(&r, unknowns, &mut atb);
+    solve_normal_equations(&ata, &mut atb, unknowns)?;
     let mut out = vec![1.0; skeleton.joint_count()];
     for (j, s) in segment.iter().enumerate() {
         if let Some(s) = s {
@@ -131,6 +126,19 @@ pub fn fit_scales(
         }
     }
     Some(out)
+}
+
+/// Solves the normal equations `AᵀA x = Aᵀb` (`unknowns` square, with a relative shift of 1e-12 of
+/// the mean diagonal against exact singularity) in place in `atb`; `None` when they are not positive
+/// definite or the solution is not finite.
+fn solve_normal_equations(ata: &[f64], atb: &mut [f64], unknowns: usize) -> Option<()> {
+    let mut r = vec![0.0; unknowns * unknowns];
+    let trace: f64 = (0..unknowns).map(|i| ata[i * unknowns + i]).sum::<f64>() / unknowns as f64;
+    if !cholesky(ata, unknowns, 1e-12 * trace.max(1e-12), &mut r) {
+        return None;
+    }
+    cholesky_solve(&r, unknowns, atb);
+    atb.iter().all(|x| x.is_finite()).then_some(())
 }
 
 /// The skeleton with each joint's segment scaled by `scale[j]`: the offsets of `j`'s children and
@@ -249,12 +257,7 @@ pub fn fit_shape(
     }
     let anchor = (1e-6 * f as f64).sqrt();
     add_row(&[(mean, anchor)], anchor);
-    let mut r = vec![0.0; unknowns * unknowns];
-    let trace: f64 = (0..unknowns).map(|i| ata[i * unknowns + i]).sum::<f64>() / unknowns as f64;
-    if !cholesky(&ata, unknowns, 1e-12 * trace.max(1e-12), &mut r) {
-        return None;
-    }
-    cholesky_solve(&r, unknowns, &mut atb);
+    solve_normal_equations(&ata, &mut atb, unknowns)?;
     if atb.iter().any(|x| !x.is_finite()) {
         return None;
     }

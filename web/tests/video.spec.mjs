@@ -11,46 +11,19 @@
 //     picture (its colour), playing keeps them together, pause pauses the video.
 // Chromium is Debian's /usr/bin/chromium, or CHROMIUM; screenshots go to PRIMO_OUT.
 
-import { chromium } from 'playwright-core';
 import fs from 'node:fs';
-import os from 'node:os';
 import path from 'node:path';
+import { Checks, launch, outDir, sleep } from './browser.mjs';
 
 const mode = process.argv[2];
-const executablePath = process.env.CHROMIUM ?? '/usr/bin/chromium';
-const outDir = process.env.PRIMO_OUT ?? path.join(path.dirname(new URL(import.meta.url).pathname), '..', 'test-output');
 /** Seconds of video recorded by `make` (in real time: MediaRecorder records as the canvas is drawn). */
 const VIDEO_SECONDS = Number(process.env.PRIMO_VIDEO_SECONDS ?? 7);
 /** Red channel per second of video time (so 7.9 s fit in 0..255). */
 const RED_PER_S = 32;
 
-let passed = 0;
-let failed = 0;
-function check(name, ok, detail = '') {
-  if (ok) { passed++; console.log(`ok: ${name}${detail ? ' (' + detail + ')' : ''}`); }
-  else { failed++; console.log(`FAILED: ${name}${detail ? ' (' + detail + ')' : ''}`); }
-  return ok;
-}
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
-
-fs.mkdirSync(outDir, { recursive: true });
-const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'primo-chromium-video-'));
-const context = await chromium.launchPersistentContext(userDataDir, {
-  executablePath,
-  headless: true,
-  viewport: { width: 1280, height: 720 },
-  args: [
-    '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync',
-    '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
-    // The page starts the reference video without a user gesture (it is muted anyway).
-    '--autoplay-policy=no-user-gesture-required',
-  ],
-});
-const page = context.pages()[0] ?? await context.newPage();
-const consoleErrors = [];
-page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
-page.on('pageerror', (e) => consoleErrors.push(String(e)));
+const checks = new Checks();
+const check = (name, ok, detail = '') => checks.check(name, ok, detail);
+const { context, page, consoleErrors, userDataDir } = await launch('primo-chromium-video-', ['--autoplay-policy=no-user-gesture-required']);
 
 /** Records the WebM in the page; returns {b64, mime, frames} or {error}. */
 async function makeVideo(seconds) {
@@ -216,9 +189,11 @@ try {
     // Playing: the timeline runs on the page's clock, the video on its own (slower when the decoder
     // falls behind on a loaded machine); the page seeks only when they drift more than 0.25 s apart
     // (docs/viewer.md), and while that seek runs (0.06 to 0.17 s measured here) the video stands at its
-    // target as the timeline moves on; plus a frame of the timeline (1 / rate) and the probe (30 ms).
-    // A wrong offset (0.5 s missing, or its sign flipped: 1 s) still fails.
-    const tolPlaying = 0.25 + 0.15 + 1 / (rate || 100) + 0.03;
+    // target as the timeline moves on; plus a frame of the timeline (1 / rate) and the probe. Under
+    // load (a build on the other core) a seek took up to 0.45 s, so the bound allows 0.45 s for it:
+    // 0.74 s in all. A sign-flipped offset (1 s off) still fails here; a missing one (0.5 s) is
+    // caught by the paused checks, which hold to 20 ms.
+    const tolPlaying = 0.25 + 0.45 + 1 / (rate || 100) + 0.03;
     await scrubTo(Math.floor(frameCount * 0.1));
     await clickPlay();
     const playing = await waitFor(() => !document.getElementById('video').paused, null, 5000, 'the video to play');
@@ -238,7 +213,9 @@ try {
       `worst ${worst.toFixed(3)} s, tolerance ${tolPlaying.toFixed(3)} s`);
     check('while playing, the video advances', advanced >= 5, `${advanced} of 11 probes later than the one before`);
     await page.screenshot({ path: path.join(outDir, 'viewer_video_playing.png') });
-    await clickPlay(); // Pause
+    // Pause, unless the timeline already reached its end and stopped by itself (on a slow machine
+    // the probes above can outlast the run): clicking then would start it again.
+    if ((await probe()).playing === 'Pause') await clickPlay();
     const pausedOk = await waitFor(() => document.getElementById('video').paused, null, 3000, 'the video to pause');
     const t1 = (await probe()).currentTime;
     await sleep(500);
@@ -266,5 +243,5 @@ try {
   await context.close();
   fs.rmSync(userDataDir, { recursive: true, force: true });
 }
-console.log(`viewer video test (${mode}): ${passed} passed, ${failed} failed`);
-process.exit(failed === 0 ? 0 : 1);
+console.log(`viewer video test (${mode}): ${checks.passed} passed, ${checks.failed} failed`);
+process.exit(checks.failed === 0 ? 0 : 1);

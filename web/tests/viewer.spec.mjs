@@ -8,44 +8,18 @@
 // the error marked as fixed after a good reload. Screenshots go to PRIMO_OUT (default
 // web/test-output).
 
-import { chromium } from 'playwright-core';
 import fs from 'node:fs';
-import os from 'node:os';
 import path from 'node:path';
+import { Checks, launch, outDir, sleep } from './browser.mjs';
 
 const url = process.env.PRIMO_URL ?? 'http://127.0.0.1:7420/';
 const recipe = process.env.PRIMO_RECIPE;
-const outDir = process.env.PRIMO_OUT ?? path.join(path.dirname(new URL(import.meta.url).pathname), '..', 'test-output');
-const executablePath = process.env.CHROMIUM ?? '/usr/bin/chromium';
 const BONE = [0xe9, 0xd8, 0xa6]; // BONE_COLOR of viewer.js (flat, unlit)
 const PANEL_WIDTH = 340;
 
-let passed = 0;
-let failed = 0;
-function check(name, ok, detail = '') {
-  if (ok) { passed++; console.log(`ok: ${name}${detail ? ' (' + detail + ')' : ''}`); }
-  else { failed++; console.log(`FAILED: ${name}${detail ? ' (' + detail + ')' : ''}`); }
-  return ok;
-}
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
-
-fs.mkdirSync(outDir, { recursive: true });
-const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'primo-chromium-'));
-const context = await chromium.launchPersistentContext(userDataDir, {
-  executablePath,
-  headless: true,
-  viewport: { width: 1280, height: 720 },
-  args: [
-    '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync',
-    // WebGL without a GPU: ANGLE on SwiftShader (software rendering).
-    '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
-  ],
-});
-const page = context.pages()[0] ?? await context.newPage();
-const consoleErrors = [];
-page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
-page.on('pageerror', (e) => consoleErrors.push(String(e)));
+const checks = new Checks();
+const check = (name, ok, detail = '') => checks.check(name, ok, detail);
+const { context, page, consoleErrors, userDataDir } = await launch('primo-chromium-', []);
 
 /** Counts screenshot pixels of the 3-D area near the bone colour, and distinct colours, in the page. */
 async function analyse(png) {
@@ -147,5 +121,5 @@ try {
   await context.close();
   fs.rmSync(userDataDir, { recursive: true, force: true });
 }
-console.log(`viewer browser test: ${passed} passed, ${failed} failed`);
-process.exit(failed === 0 ? 0 : 1);
+console.log(`viewer browser test: ${checks.passed} passed, ${checks.failed} failed`);
+process.exit(checks.failed === 0 ? 0 : 1);
