@@ -66,17 +66,7 @@ pub fn fit_scales(
     }
     let mean = k;
     let unknowns = k + 1 + 3 * f;
-    let mut ata = vec![0.0; unknowns * unknowns];
-    let mut atb = vec![0.0; unknowns];
-    // One residual row: coefficients (index, value) and the right-hand side.
-    let mut add_row = |coeffs: &[(usize, f64)], rhs: f64| {
-        for &(i, a) in coeffs {
-            atb[i] += a * rhs;
-            for &(j, b) in coeffs {
-                ata[i * unknowns + j] += a * b;
-            }
-        }
-    };
+    let mut normal = NormalEquations::new(unknowns);
     let mut columns: Vec<(usize, DVec3)> = Vec::new();
     for (fi, frame) in frames.iter().enumerate() {
         let t_root = frame.fk.world_from_joint[0].translation;
@@ -103,18 +93,18 @@ pub fn fit_scales(
             for axis in 0..3 {
                 let mut coeffs: Vec<(usize, f64)> = columns.iter().map(|(s, v)| (*s, w * v[axis])).collect();
                 coeffs.push((t + axis, w));
-                add_row(&coeffs, w * rhs[axis]);
+                normal.add_row(&coeffs, w * rhs[axis]);
             }
         }
     }
     let lambda = (regularisation_m2 * f as f64).sqrt();
     for s in 0..k {
-        add_row(&[(s, lambda), (mean, -lambda)], 0.0);
+        normal.add_row(&[(s, lambda), (mean, -lambda)], 0.0);
     }
     // A faint pull of the mean to 1, so a problem without any marker still has one solution.
     let anchor = (1e-6 * f as f64).sqrt();
-    add_row(&[(mean, anchor)], anchor);
-    solve_normal_equations(&ata, &mut atb, unknowns)?;
+    normal.add_row(&[(mean, anchor)], anchor);
+    let atb = normal.solve()?;
     let mut out = vec![1.0; skeleton.joint_count()];
     for (j, s) in segment.iter().enumerate() {
         if let Some(s) = s {
@@ -128,17 +118,41 @@ pub fn fit_scales(
     Some(out)
 }
 
-/// Solves the normal equations `AᵀA x = Aᵀb` (`unknowns` square, with a relative shift of 1e-12 of
-/// the mean diagonal against exact singularity) in place in `atb`; `None` when they are not positive
-/// definite or the solution is not finite.
-fn solve_normal_equations(ata: &[f64], atb: &mut [f64], unknowns: usize) -> Option<()> {
-    let mut r = vec![0.0; unknowns * unknowns];
-    let trace: f64 = (0..unknowns).map(|i| ata[i * unknowns + i]).sum::<f64>() / unknowns as f64;
-    if !cholesky(ata, unknowns, 1e-12 * trace.max(1e-12), &mut r) {
-        return None;
+/// The normal equations `AᵀA x = Aᵀb` of a sparse least-squares problem, accumulated one residual
+/// row at a time, shared by both fits of this module.
+struct NormalEquations {
+    unknowns: usize,
+    ata: Vec<f64>,
+    atb: Vec<f64>,
+}
+
+impl NormalEquations {
+    fn new(unknowns: usize) -> Self {
+        NormalEquations { unknowns, ata: vec![0.0; unknowns * unknowns], atb: vec![0.0; unknowns] }
     }
-    cholesky_solve(&r, unknowns, atb);
-    atb.iter().all(|x| x.is_finite()).then_some(())
+
+    /// One residual row: its nonzero coefficients (index, value) and its right-hand side.
+    fn add_row(&mut self, coeffs: &[(usize, f64)], rhs: f64) {
+        for &(i, a) in coeffs {
+            self.atb[i] += a * rhs;
+            for &(j, b) in coeffs {
+                self.ata[i * self.unknowns + j] += a * b;
+            }
+        }
+    }
+
+    /// The least-squares solution (with a relative shift of 1e-12 of the mean diagonal against exact
+    /// singularity); `None` when the system is not positive definite or the solution is not finite.
+    fn solve(mut self) -> Option<Vec<f64>> {
+        let n = self.unknowns;
+        let mut r = vec![0.0; n * n];
+        let trace: f64 = (0..n).map(|i| self.ata[i * n + i]).sum::<f64>() / n as f64;
+        if !cholesky(&self.ata, n, 1e-12 * trace.max(1e-12), &mut r) {
+            return None;
+        }
+        cholesky_solve(&r, n, &mut self.atb);
+        self.atb.iter().all(|x| x.is_finite()).then_some(self.atb)
+    }
 }
 
 /// The skeleton with each joint's segment scaled by `scale[j]`: the offsets of `j`'s children and
@@ -203,16 +217,7 @@ pub fn fit_shape(
     let o0 = k + 1;
     let t0 = o0 + 3 * nm;
     let unknowns = t0 + 3 * f;
-    let mut ata = vec![0.0; unknowns * unknowns];
-    let mut atb = vec![0.0; unknowns];
-    let mut add_row = |coeffs: &[(usize, f64)], rhs: f64| {
-        for &(i, a) in coeffs {
-            atb[i] += a * rhs;
-            for &(j, b) in coeffs {
-                ata[i * unknowns + j] += a * b;
-            }
-        }
-    };
+    let mut normal = NormalEquations::new(unknowns);
     let mut seen = vec![0usize; nm];
     let mut columns: Vec<(usize, DVec3)> = Vec::new();
     let mut coeffs: Vec<(usize, f64)> = Vec::new();
@@ -239,7 +244,7 @@ pub fn fit_shape(
                     coeffs.push((o0 + 3 * mi + c, w * r.col(c)[axis]));
                 }
                 coeffs.push((t0 + 3 * fi + axis, w));
-                add_row(&coeffs, w * rhs[axis]);
+                normal.add_row(&coeffs, w * rhs[axis]);
             }
         }
     }
@@ -248,19 +253,16 @@ pub fn fit_shape(
         let weight = if seen[mi] > 0 { offset_prior * markers[mi].weight.max(0.0) * seen[mi] as f64 } else { 1.0 };
         let lam = weight.max(1e-9).sqrt();
         for c in 0..3 {
-            add_row(&[(o0 + 3 * mi + c, lam)], lam * prior.offset_m[c]);
+            normal.add_row(&[(o0 + 3 * mi + c, lam)], lam * prior.offset_m[c]);
         }
     }
     let lambda = (regularisation_m2 * f as f64).sqrt();
     for s in 0..k {
-        add_row(&[(s, lambda), (mean, -lambda)], 0.0);
+        normal.add_row(&[(s, lambda), (mean, -lambda)], 0.0);
     }
     let anchor = (1e-6 * f as f64).sqrt();
-    add_row(&[(mean, anchor)], anchor);
-    solve_normal_equations(&ata, &mut atb, unknowns)?;
-    if atb.iter().any(|x| !x.is_finite()) {
-        return None;
-    }
+    normal.add_row(&[(mean, anchor)], anchor);
+    let atb = normal.solve()?;
     let mut scales = vec![1.0; skeleton.joint_count()];
     for (j, s) in segment.iter().enumerate() {
         if let Some(s) = s {

@@ -239,44 +239,32 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let run_one = |job: &Job| -> anyhow::Result<RunOutcome> {
         run_recording(&args, &skeleton, &recipe_path, &search_dirs, mode, job, progress)
     };
-    if jobs.len() <= 1 || args.jobs <= 1 {
-        let mut failed = 0;
-        for job in &jobs {
-            match run_one(job) {
-                Ok((summary, seconds, notes, viewer)) => {
-                    print_summary(&job.recording, &summary, seconds, &notes);
-                    // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
-                    super::view::linger(viewer, stopped);
-                }
-                Err(e) => {
-                    failed += 1;
-                    eprintln!("error: {}: {e:#}", job.recording.display());
-                }
-            }
+    let mut failed = 0;
+    let mut report = |job: &Job, result: anyhow::Result<RunOutcome>| match result {
+        Ok((summary, seconds, notes, viewer)) => {
+            print_summary(&job.recording, &summary, seconds, &notes);
+            // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
+            super::view::linger(viewer, stopped);
         }
-        if failed > 0 {
-            anyhow::bail!("{failed} of {} recording(s) failed", jobs.len());
+        Err(e) => {
+            failed += 1;
+            eprintln!("error: {}: {e:#}", job.recording.display());
+        }
+    };
+    if jobs.len() <= 1 || args.jobs <= 1 {
+        // One at a time, each summary as soon as its recording is done.
+        for job in &jobs {
+            report(job, run_one(job));
         }
     } else {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(args.jobs).build()?;
         let results: Vec<_> = pool.install(|| jobs.par_iter().map(|j| (j, run_one(j))).collect());
-        let mut failed = 0;
         for (job, result) in results {
-            match result {
-                Ok((summary, seconds, notes, viewer)) => {
-                    print_summary(&job.recording, &summary, seconds, &notes);
-                    // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
-                    super::view::linger(viewer, stopped);
-                }
-                Err(e) => {
-                    failed += 1;
-                    eprintln!("error: {}: {e:#}", job.recording.display());
-                }
-            }
+            report(job, result);
         }
-        if failed > 0 {
-            anyhow::bail!("{failed} of {} recording(s) failed", jobs.len());
-        }
+    }
+    if failed > 0 {
+        anyhow::bail!("{failed} of {} recording(s) failed", jobs.len());
     }
     Ok(())
 }
