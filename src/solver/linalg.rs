@@ -93,10 +93,20 @@ pub fn mat_vec(a: &[f64], cols: usize, x: &[f64], y: &mut [f64]) {
     }
 }
 
-/// `y += A^T x` for a row-major `A` with `cols` columns and `x.len()` rows.
+/// `y += A^T x` for a row-major `A` with `cols` columns and `x.len()` rows, four rows per pass over
+/// `y` (so `y` is loaded and stored once per four rows).
 pub fn mat_t_vec_add(a: &[f64], cols: usize, x: &[f64], y: &mut [f64]) {
-    for (xi, row) in x.iter().zip(a.chunks_exact(cols)) {
-        axpy(*xi, row, &mut y[..cols]);
+    let rows = x.len();
+    let y = &mut y[..cols];
+    let blocks = rows / 4;
+    for (block, xs) in a[..blocks * 4 * cols].chunks_exact(4 * cols).zip(x.chunks_exact(4)) {
+        let (r0, tail) = block.split_at(cols);
+        let (r1, tail) = tail.split_at(cols);
+        let (r2, r3) = tail.split_at(cols);
+        axpy4([xs[0], xs[1], xs[2], xs[3]], r0, r1, r2, r3, y);
+    }
+    for (xi, row) in x[blocks * 4..].iter().zip(a[blocks * 4 * cols..].chunks_exact(cols)) {
+        axpy(*xi, row, y);
     }
 }
 
@@ -465,13 +475,8 @@ pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, val
     if m == 0 {
         return 0;
     }
+    // a then holds the transformation of the tridiagonal reduction, its basis vectors as rows.
     tridiagonalize(a, m, d, e);
-    // a holds V (eigenvectors of the tridiagonal reduction as columns): make them rows.
-    for i in 0..m {
-        for j in i + 1..m {
-            a.swap(i * m + j, j * m + i);
-        }
-    }
     let want = vectors.is_some();
     let iterations = tridiagonal_ql(a, m, d, e, want);
     // Selection sort, decreasing; ties keep index order. m is small and the sort is deterministic.
@@ -498,10 +503,17 @@ pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, val
 
 /// Householder reduction of the symmetric `v` (`m x m`, row-major) to tridiagonal form (EISPACK
 /// `tred2`): on return `d` holds the diagonal, `e[1..]` the subdiagonal (`e[0] = 0`) and `v` the
-/// orthogonal transformation, its columns the basis of the tridiagonal form.
+/// orthogonal transformation, its rows the basis of the tridiagonal form.
+///
+/// EISPACK walks the columns of the lower triangle. Since `v` is symmetric, this runs the same
+/// arithmetic, in the same order, on the transpose: every column walk becomes a walk along a
+/// contiguous row (no stride, no per-element bounds check), and the transformation comes out with
+/// its basis vectors as rows, which is the layout [`symmetric_eigen`] returns.
 fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
     let n = m;
-    d.copy_from_slice(&v[(n - 1) * n..n * n]);
+    for (j, dj) in d.iter_mut().enumerate() {
+        *dj = v[j * n + n - 1];
+    }
     for i in (1..n).rev() {
         let mut scale = 0.0;
         let mut h = 0.0;
@@ -511,9 +523,9 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
         if scale == 0.0 {
             e[i] = d[i - 1];
             for j in 0..i {
-                d[j] = v[(i - 1) * n + j];
-                v[i * n + j] = 0.0;
+                d[j] = v[j * n + i - 1];
                 v[j * n + i] = 0.0;
+                v[i * n + j] = 0.0;
             }
         } else {
             for dk in &mut d[..i] {
@@ -531,11 +543,12 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
             e[..i].fill(0.0);
             for j in 0..i {
                 f = d[j];
-                v[j * n + i] = f;
-                g = e[j] + v[j * n + j] * f;
-                for k in j + 1..i {
-                    g += v[k * n + j] * d[k];
-                    e[k] += v[k * n + j] * f;
+                v[i * n + j] = f;
+                let row = &v[j * n..j * n + i];
+                g = e[j] + row[j] * f;
+                for ((vk, dk), ek) in row[j + 1..].iter().zip(&d[j + 1..i]).zip(&mut e[j + 1..i]) {
+                    g += vk * dk;
+                    *ek += vk * f;
                 }
                 e[j] = g;
             }
@@ -551,41 +564,43 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
             for j in 0..i {
                 f = d[j];
                 g = e[j];
-                for k in j..i {
-                    v[k * n + j] -= f * e[k] + g * d[k];
+                let row = &mut v[j * n + j..j * n + i];
+                for ((vk, ek), dk) in row.iter_mut().zip(&e[j..i]).zip(&d[j..i]) {
+                    *vk -= f * ek + g * dk;
                 }
-                d[j] = v[(i - 1) * n + j];
-                v[i * n + j] = 0.0;
+                d[j] = v[j * n + i - 1];
+                v[j * n + i] = 0.0;
             }
         }
         d[i] = h;
     }
     // Accumulate the transformations.
     for i in 0..n - 1 {
-        v[(n - 1) * n + i] = v[i * n + i];
+        v[i * n + n - 1] = v[i * n + i];
         v[i * n + i] = 1.0;
         let h = d[i + 1];
         if h != 0.0 {
-            for k in 0..=i {
-                d[k] = v[k * n + i + 1] / h;
+            let (head, tail) = v.split_at_mut((i + 1) * n);
+            let next = &tail[..=i];
+            for (dk, vk) in d[..=i].iter_mut().zip(next) {
+                *dk = vk / h;
             }
             for j in 0..=i {
+                let row = &mut head[j * n..j * n + i + 1];
                 let mut g = 0.0;
-                for k in 0..=i {
-                    g += v[k * n + i + 1] * v[k * n + j];
+                for (a, b) in next.iter().zip(row.iter()) {
+                    g += a * b;
                 }
-                for k in 0..=i {
-                    v[k * n + j] -= g * d[k];
+                for (vk, dk) in row.iter_mut().zip(&d[..=i]) {
+                    *vk -= g * dk;
                 }
             }
         }
-        for k in 0..=i {
-            v[k * n + i + 1] = 0.0;
-        }
+        v[(i + 1) * n..(i + 1) * n + i + 1].fill(0.0);
     }
     for j in 0..n {
-        d[j] = v[(n - 1) * n + j];
-        v[(n - 1) * n + j] = 0.0;
+        d[j] = v[j * n + n - 1];
+        v[j * n + n - 1] = 0.0;
     }
     v[(n - 1) * n + n - 1] = 1.0;
     e[0] = 0.0;

@@ -180,6 +180,9 @@ pub struct Solver {
     previous_level_error: Vec<f64>,
     q_previous: Vec<f64>,
     scratch: TaskScratch,
+    /// True while `fk` holds the forward kinematics of the posture being solved (set by
+    /// `linearize_all`, cleared whenever the posture changes), so the final residuals can reuse it.
+    fk_current: bool,
 }
 
 /// `FkBuffer` with a `Default` for the solver's derive.
@@ -277,6 +280,7 @@ impl Solver {
             posture.q.resize(n, 0.0);
         }
         self.prepare(skeleton, tasks);
+        self.fk_current = false;
         let step_params = match params.mode {
             SolverMode::Prioritized => params.step,
             SolverMode::Baseline => StepParams { damping: Damping::Constant(params.baseline_damping), ..params.step },
@@ -315,6 +319,7 @@ impl Solver {
                     }
                     Some(_) => {
                         posture.q.copy_from_slice(&self.q_previous);
+                        self.fk_current = false;
                         corrections = 0;
                         scale *= 0.5;
                         if scale < 1.0 / 64.0 {
@@ -392,6 +397,7 @@ impl Solver {
                 }
             }
             posture.q.copy_from_slice(&self.q_next);
+            self.fk_current = false;
             verified = false;
             report.clamped_dofs.clear();
             for i in 0..n {
@@ -412,10 +418,13 @@ impl Solver {
             self.linearize_all(skeleton, tasks, posture, params);
             if self.first_worse_level(iterations <= SLACK_ITERATIONS).is_some() {
                 posture.q.copy_from_slice(&self.q_previous);
+                self.fk_current = false;
             }
         }
-        // Final residuals at the posture we return.
-        self.evaluate(skeleton, tasks, posture, params.up, report);
+        // Final residuals at the posture we return (reusing its forward kinematics when the last
+        // linearisation was at this very posture).
+        let fk_current = self.fk_current;
+        self.evaluate_at(skeleton, tasks, posture, params.up, report, fk_current);
         if matches!(status, SolveStatus::Capped | SolveStatus::Budget | SolveStatus::Stable)
             && has_work
             && report.tasks.iter().all(|t| !t.active || t.within_tolerance)
@@ -483,6 +492,7 @@ impl Solver {
         let n = skeleton.dof_count();
         let Some(fk) = self.fk.0.as_mut() else { return true };
         forward_kinematics(skeleton, posture, fk);
+        self.fk_current = true;
         self.stack.reset(n);
         self.posture_dq.fill(0.0);
         self.level_error.clear();
@@ -543,9 +553,26 @@ impl Solver {
         up: UpAxis,
         report: &mut SolveReport,
     ) {
+        self.evaluate_at(skeleton, tasks, posture, up, report, false);
+    }
+
+    /// [`Solver::evaluate`], skipping the forward kinematics when `fk_current` says `self.fk`
+    /// already holds those of `posture`.
+    fn evaluate_at(
+        &mut self,
+        skeleton: &Skeleton,
+        tasks: &mut TaskSet,
+        posture: &Posture,
+        up: UpAxis,
+        report: &mut SolveReport,
+        fk_current: bool,
+    ) {
         self.prepare(skeleton, tasks);
         let Some(fk) = self.fk.0.as_mut() else { return };
-        forward_kinematics(skeleton, posture, fk);
+        if !fk_current {
+            forward_kinematics(skeleton, posture, fk);
+        }
+        self.fk_current = true;
         report.tasks.clear();
         report.levels.clear();
         for entry in &self.order {
