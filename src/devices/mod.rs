@@ -645,6 +645,19 @@ pub trait StreamDecoder: Send {
     fn describe(&self) -> String;
 }
 
+/// Waits until `deadline`: sleeps until `spin` before it, then spins (returns at once if it has
+/// passed). A sleep can wake late by far more than its timer slack (see the replay device's notes);
+/// the spin ends on time.
+pub(crate) fn pace_until(deadline: Instant, spin: Duration) {
+    let now = Instant::now();
+    if deadline > now + spin {
+        std::thread::sleep(deadline - now - spin);
+    }
+    while Instant::now() < deadline {
+        std::hint::spin_loop();
+    }
+}
+
 /// Sleeps until `deadline` (returns at once if it has passed).
 pub(crate) fn sleep_until(deadline: Instant) {
     let now = Instant::now();

@@ -331,6 +331,92 @@ mod avx2 {
             y[i] = acc;
         }
     }
+
+    /// The four lanes of each of `v0..v3` summed: `[sum v0, sum v1, sum v2, sum v3]`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn sum4(v: [__m256d; 4]) -> __m256d {
+        let t0 = _mm256_hadd_pd(v[0], v[1]);
+        let t1 = _mm256_hadd_pd(v[2], v[3]);
+        let crossed = _mm256_permute2f128_pd(t0, t1, 0x21);
+        let kept = _mm256_blend_pd(t0, t1, 0b1100);
+        _mm256_add_pd(crossed, kept)
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; every slice must have the length of `a[0]`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn dot2x4(a: [&[f64]; 2], q: [&[f64]; 4]) -> [[f64; 4]; 2] {
+        let n = a[0].len();
+        let body = n / 4 * 4;
+        let ap = [a[0].as_ptr(), a[1].as_ptr()];
+        let qp = [q[0].as_ptr(), q[1].as_ptr(), q[2].as_ptr(), q[3].as_ptr()];
+        let mut acc = [[_mm256_setzero_pd(); 4]; 2];
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 4 <= body <= n for every slice.
+            unsafe {
+                let x0 = _mm256_loadu_pd(ap[0].add(j));
+                let x1 = _mm256_loadu_pd(ap[1].add(j));
+                for k in 0..4 {
+                    let qk = _mm256_loadu_pd(qp[k].add(j));
+                    acc[0][k] = _mm256_fmadd_pd(x0, qk, acc[0][k]);
+                    acc[1][k] = _mm256_fmadd_pd(x1, qk, acc[1][k]);
+                }
+            }
+            j += 4;
+        }
+        let mut out = [[0.0f64; 4]; 2];
+        for i in 0..2 {
+            // SAFETY: `out[i]` has room for four f64.
+            unsafe { _mm256_storeu_pd(out[i].as_mut_ptr(), sum4(acc[i])) };
+            for k in 0..4 {
+                for t in body..n {
+                    out[i][k] = a[i][t].mul_add(q[k][t], out[i][k]);
+                }
+            }
+        }
+        out
+    }
+
+    /// `y0 += sum_k a[0][k] x[k]`, `y1 += sum_k a[1][k] x[k]`.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; every slice must have the length of `y0`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn axpy2x4(a: [[f64; 4]; 2], x: [&[f64]; 4], y0: &mut [f64], y1: &mut [f64]) {
+        let n = y0.len();
+        let body = n / 4 * 4;
+        let yp = [y0.as_mut_ptr(), y1.as_mut_ptr()];
+        let xp = [x[0].as_ptr(), x[1].as_ptr(), x[2].as_ptr(), x[3].as_ptr()];
+        let b0 = [_mm256_set1_pd(a[0][0]), _mm256_set1_pd(a[0][1]), _mm256_set1_pd(a[0][2]), _mm256_set1_pd(a[0][3])];
+        let b1 = [_mm256_set1_pd(a[1][0]), _mm256_set1_pd(a[1][1]), _mm256_set1_pd(a[1][2]), _mm256_set1_pd(a[1][3])];
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 4 <= body <= n for every slice; y0 and y1 are distinct slices.
+            unsafe {
+                let mut s0 = _mm256_loadu_pd(yp[0].add(j));
+                let mut s1 = _mm256_loadu_pd(yp[1].add(j));
+                for k in 0..4 {
+                    let xk = _mm256_loadu_pd(xp[k].add(j));
+                    s0 = _mm256_fmadd_pd(b0[k], xk, s0);
+                    s1 = _mm256_fmadd_pd(b1[k], xk, s1);
+                }
+                _mm256_storeu_pd(yp[0].add(j), s0);
+                _mm256_storeu_pd(yp[1].add(j), s1);
+            }
+            j += 4;
+        }
+        for t in body..n {
+            let (mut s0, mut s1) = (y0[t], y1[t]);
+            for k in 0..4 {
+                s0 = a[0][k].mul_add(x[k][t], s0);
+                s1 = a[1][k].mul_add(x[k][t], s1);
+            }
+            y0[t] = s0;
+            y1[t] = s1;
+        }
+    }
 }
 
 /// Subtracts from `v` its components along the first `count` rows of `basis` (orthonormal rows of
@@ -364,6 +450,76 @@ pub fn project_out(v: &mut [f64], basis: &[f64], count: usize, coeffs: &mut [f64
     }
     for (c, q) in coeffs[done..].iter().zip(rest.chunks_exact(n)) {
         axpy(-c, q, v);
+    }
+}
+
+/// The four dot products of each of two rows `a0`, `a1` with `q0..q3` in one pass (every `q` row is
+/// loaded once for both): `out[i][k] = a_i . q_k`.
+#[inline]
+fn dot2x4(a0: &[f64], a1: &[f64], q: [&[f64]; 4]) -> [[f64; 4]; 2] {
+    let n = a0.len();
+    let (a1, q) = (&a1[..n], [&q[0][..n], &q[1][..n], &q[2][..n], &q[3][..n]]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 and FMA; every slice has length n.
+        return unsafe { avx2::dot2x4([a0, a1], q) };
+    }
+    [dot4(a0, q[0], q[1], q[2], q[3]), dot4(a1, q[0], q[1], q[2], q[3])]
+}
+
+/// `y0 += sum_k a[0][k] x_k` and `y1 += sum_k a[1][k] x_k` in one pass over `x0..x3`.
+#[inline]
+fn axpy2x4(a: [[f64; 4]; 2], x: [&[f64]; 4], y0: &mut [f64], y1: &mut [f64]) {
+    let n = y0.len();
+    let (y1, x) = (&mut y1[..n], [&x[0][..n], &x[1][..n], &x[2][..n], &x[3][..n]]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 and FMA; every slice has length n.
+        unsafe { avx2::axpy2x4(a, x, y0, y1) };
+        return;
+    }
+    axpy4(a[0], x[0], x[1], x[2], x[3], y0);
+    axpy4(a[1], x[0], x[1], x[2], x[3], y1);
+}
+
+/// One classical Gram-Schmidt pass for every row of the row-major `rows` (`m x n`) against the
+/// first `count` orthonormal rows of `basis`: `rows -= (rows Q^T) Q`. The rows are taken two at a
+/// time, so each basis row is loaded once per pair of rows (the projection of a level's Jacobian is
+/// the solver's largest single cost); an odd last row goes through [`project_out`]. `coeffs` needs
+/// `2 * count` entries of scratch.
+pub fn project_rows_out(rows: &mut [f64], n: usize, basis: &[f64], count: usize, coeffs: &mut [f64]) {
+    if count == 0 || n == 0 {
+        return;
+    }
+    let basis = &basis[..count * n];
+    let blocks = count / 4;
+    let mut pairs = rows.chunks_exact_mut(2 * n);
+    for pair in &mut pairs {
+        let (r0, r1) = pair.split_at_mut(n);
+        let (c0, c1) = coeffs[..2 * count].split_at_mut(count);
+        for (b, block) in basis.chunks_exact(4 * n).enumerate() {
+            let q = [&block[..n], &block[n..2 * n], &block[2 * n..3 * n], &block[3 * n..]];
+            let [d0, d1] = dot2x4(r0, r1, q);
+            c0[4 * b..4 * b + 4].copy_from_slice(&d0);
+            c1[4 * b..4 * b + 4].copy_from_slice(&d1);
+        }
+        for (k, q) in basis.chunks_exact(n).enumerate().skip(blocks * 4) {
+            c0[k] = dot(q, r0);
+            c1[k] = dot(q, r1);
+        }
+        for (b, block) in basis.chunks_exact(4 * n).enumerate() {
+            let q = [&block[..n], &block[n..2 * n], &block[2 * n..3 * n], &block[3 * n..]];
+            let negate = |c: &[f64]| [-c[4 * b], -c[4 * b + 1], -c[4 * b + 2], -c[4 * b + 3]];
+            axpy2x4([negate(c0), negate(c1)], q, r0, r1);
+        }
+        for (k, q) in basis.chunks_exact(n).enumerate().skip(blocks * 4) {
+            axpy(-c0[k], q, r0);
+            axpy(-c1[k], q, r1);
+        }
+    }
+    let last = pairs.into_remainder();
+    if last.len() == n {
+        project_out(last, basis, count, coeffs);
     }
 }
 

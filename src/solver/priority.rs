@@ -225,14 +225,9 @@ struct Basis {
 impl Basis {
     fn reserve(&mut self, n: usize, max_rows: usize) {
         grow(&mut self.rows, n * n, 0.0);
-        grow(&mut self.coeffs, n, 0.0);
+        grow(&mut self.coeffs, 2 * n, 0.0);
         grow(&mut self.second, n, 0.0);
         grow(&mut self.growth, max_rows.min(n), 0.0);
-    }
-
-    /// Orthogonalises `v` against the whole basis (repeating on cancellation); returns its norm.
-    fn orthogonalize(&mut self, v: &mut [f64]) -> f64 {
-        linalg::orthogonalize(v, &self.rows, self.len, &mut self.coeffs, &mut self.second)
     }
 
     /// `v -= Q^T Q v`, one pass.
@@ -574,6 +569,8 @@ impl PrioritySolver {
         }
 
         // Jt = J S - (J S Q^T) Q, a row projected again when the first pass cancelled most of it.
+        // Every row gets one pass against the basis (two rows at a time), then the rows that lost
+        // most of their norm a second one ([`linalg::orthogonalize`]'s test, row by row).
         let restricted = &mut self.restricted_jacobian[..m * n];
         let mask = &self.free_mask[..n];
         let mut masked_norm_squared = 0.0;
@@ -583,8 +580,21 @@ impl PrioritySolver {
             for ((d, s), w) in row.iter_mut().zip(source).zip(mask) {
                 *d = s * w;
             }
-            masked_norm_squared += linalg::dot(row, row);
-            *row_norm = self.basis.orthogonalize(row);
+            let before = linalg::dot(row, row);
+            masked_norm_squared += before;
+            *row_norm = before.sqrt();
+        }
+        let basis = &mut self.basis;
+        if basis.len > 0 {
+            linalg::project_rows_out(restricted, n, &basis.rows, basis.len, &mut basis.coeffs);
+            for (row, row_norm) in restricted.chunks_exact_mut(n).zip(self.row_norm[..m].iter_mut()) {
+                let mut after = linalg::norm(row);
+                if after < std::f64::consts::FRAC_1_SQRT_2 * *row_norm {
+                    basis.project_out(row);
+                    after = linalg::norm(row);
+                }
+                *row_norm = after;
+            }
         }
         let noise = NOISE * n as f64 * masked_norm_squared.sqrt();
 
