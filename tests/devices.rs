@@ -734,6 +734,26 @@ fn replay_loops_and_times_out_without_blocking() {
     assert_eq!(dev.stats().frames, 12);
 }
 
+/// With the whole wait spinning, frames come out on time to a few microseconds (a plain 2 ms sleep
+/// wakes 100 µs or more late at the median on a virtual machine).
+#[test]
+fn replay_spinning_waits_deliver_frames_on_time() {
+    let rec = recording(60, 500.0, false);
+    let mut dev = ReplayDevice::new("replay:test", rec, 1.0, false).unwrap();
+    dev.set_spin(Duration::from_millis(3));
+    let mut late_us = Vec::new();
+    let mut first = None;
+    for i in 0..60 {
+        dev.poll(Duration::from_secs(1)).unwrap().expect("a due frame");
+        let now = Instant::now();
+        let start = *first.get_or_insert(now);
+        late_us.push((now.duration_since(start).as_secs_f64() - i as f64 / 500.0) * 1e6);
+    }
+    late_us.sort_by(f64::total_cmp);
+    assert!(late_us[0] > -1.0, "a frame came {} µs early", -late_us[0]);
+    assert!(late_us[30] < 50.0, "median lateness {} µs", late_us[30]);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Calibration and URIs
 // ---------------------------------------------------------------------------------------------
@@ -815,6 +835,8 @@ fn uri_errors_name_the_uri_and_the_problem() {
     assert!(e.contains("replay:/primo/no/such/take.trc"), "{e}");
     let e = err("replay:x.trc?units=furlongs");
     assert!(e.contains("units=furlongs"), "{e}");
+    let e = err("replay:x.trc?spin=lots");
+    assert!(e.contains("spin=lots"), "{e}");
     let e = err("no-scheme");
     assert!(e.contains("no scheme"), "{e}");
 }
