@@ -86,6 +86,33 @@ fn clarinet_recipe_reconstructs_the_sample_in_both_languages() {
     assert!(worst_sensed < 0.01, "a sensed joint is {worst_sensed} m from the truth");
 }
 
+/// The balance inequality does not fight the body markers. In the bundled sample the right knee
+/// marker is occluded around 5.5 s and 8.7 s; its constraint fades out, the other body markers then
+/// pull the centre of mass against the edge of the support polygon, and a constraint that let go as
+/// soon as it was met alternated with them (balance met, then 4 mm outside, iteration after
+/// iteration) until the 20-iteration cap: 48 of these 900 frames were capped that way. Holding the
+/// constraint on the edge it reached settles them. Also checks that balance holds on every frame.
+#[test]
+fn balance_at_the_support_edge_settles_instead_of_alternating() {
+    let skeleton = humanoid();
+    let recording = primo::recordings::read_markers(&root().join("recordings/clarinet_synthetic.c3d"), None)
+        .expect("the bundled sample reads");
+    let names: Arc<[String]> = recording.sensor_names.clone().into();
+    let mut s = session(&skeleton, &root().join("scripts/clarinet.rhai"), false);
+    let frames = recording.frame_count().min(900);
+    let mut capped = Vec::new();
+    for f in 0..frames {
+        let frame = SensorFrame::from_recording(&recording, &names, f);
+        let report = s.process(&frame).expect("frame solves").clone();
+        if report.status == SolveStatus::Capped {
+            capped.push(f);
+        }
+        let balance = report.levels.iter().find(|l| l.priority == 3).map(|l| l.residual).unwrap_or(0.0);
+        assert!(balance <= 1e-3, "frame {f}: balance off by {balance} m");
+    }
+    assert!(capped.len() <= 5, "{} of {frames} frames used all 20 iterations: {capped:?}", capped.len());
+}
+
 /// Missing samples: a constraint bound to a sensor is inactive on the frames where the sensor is
 /// missing, and the recipe counts exactly those frames.
 #[test]

@@ -55,8 +55,9 @@ pub enum ComTarget {
     /// A goal point (3 rows), or only its horizontal part when `horizontal_only`.
     Point { goal_m: DVec3, horizontal_only: bool },
     /// Keep the horizontal projection of the centre of mass inside the support polygon of these joints
-    /// (the convex hull of their floor projections) shrunk by `margin_m`: no rows while inside; pulled
-    /// to the nearest inside point when outside.
+    /// (the convex hull of their floor projections) shrunk by `margin_m`: no rows while well inside;
+    /// pulled to the nearest inside point when outside; held on the line of the nearest edge (one row
+    /// along its normal, no error) while within [`SUPPORT_HOLD_BAND_M`] inside it.
     Support { joints: Vec<usize>, margin_m: f64 },
 }
 
@@ -341,6 +342,17 @@ impl TaskSet {
     }
 }
 
+/// Depth inside the support polygon (metres) within which a support constraint holds the centre of
+/// mass on the nearest edge's line instead of letting it go.
+///
+/// An inequality that writes no rows while satisfied lets the lower levels push the centre of mass
+/// straight out again at the next iteration, and the solve alternates between the two (measured on
+/// the clarinet recipe at 1000 Hz with the knee marker occluded: balance 0 and 4.4 mm outside on
+/// alternate iterations, 20 iterations per frame without settling). Holding the constraint active on
+/// its boundary, the way an active set keeps a bound that is reached, stops that; the band only needs
+/// to catch the point where the pull back inside left it, so it is kept thin.
+pub const SUPPORT_HOLD_BAND_M: f64 = 0.001;
+
 /// Two unit vectors spanning the floor plane for an up axis, in a fixed order.
 pub fn floor_basis(up: UpAxis) -> (DVec3, DVec3) {
     match up {
@@ -357,6 +369,9 @@ pub struct TaskScratch {
     hull: Vec<[f64; 2]>,
     shrunk: Vec<[f64; 2]>,
     rows3: Vec<f64>,
+    /// Outward normal (floor coordinates) of the edge a support constraint holds the centre of mass
+    /// on, when it writes that single row.
+    hold_normal: [f64; 2],
 }
 
 /// Fills the dof mask of a task from its recruiting and the solver scope.
@@ -453,7 +468,13 @@ pub fn task_error(
             let target = support::nearest_inside(&scratch.shrunk, c);
             let d = [target[0] - c[0], target[1] - c[1]];
             if d[0] == 0.0 && d[1] == 0.0 {
-                return None;
+                return match support::depth_inside(&scratch.shrunk, c) {
+                    Some((depth, outward)) if depth < SUPPORT_HOLD_BAND_M => {
+                        scratch.hold_normal = outward;
+                        Some((e, 1))
+                    }
+                    _ => None,
+                };
             }
             e[0] = d[0];
             e[1] = d[1];
@@ -590,14 +611,19 @@ pub fn linearize(
             scratch.rows3.resize(3 * n, 0.0);
             kinematics::com_jacobian(skeleton, fk, Some(mask), &mut scratch.rows3);
             let (a, b) = floor_basis(up);
-            project_rows(&scratch.rows3, n, [a, b], jac);
+            if m == 1 {
+                let [x, y] = scratch.hold_normal;
+                project_rows(&scratch.rows3, n, &[a * x + b * y], jac);
+            } else {
+                project_rows(&scratch.rows3, n, &[a, b], jac);
+            }
         }
         TaskKind::LookAt { effector, local_axis, .. } => {
             scratch.rows3.resize(3 * n, 0.0);
             kinematics::orientation_jacobian(skeleton, fk, *effector, Some(mask), &mut scratch.rows3);
             let axis = (fk.joint_rotation(*effector) * *local_axis).normalize_or_zero();
             let (b1, b2) = perpendicular_basis(axis);
-            project_rows(&scratch.rows3, n, [b1, b2], jac);
+            project_rows(&scratch.rows3, n, &[b1, b2], jac);
         }
         TaskKind::JointTarget { .. } | TaskKind::Posture { .. } => {}
     }
@@ -619,7 +645,7 @@ fn scale_error(err: &mut [f64], norm: f64, max_step: f64, factor: f64) {
 }
 
 /// rows_out[k] = dirs[k]^T * rows3 (rows3 is 3 x n).
-fn project_rows(rows3: &[f64], n: usize, dirs: [DVec3; 2], out: &mut [f64]) {
+fn project_rows(rows3: &[f64], n: usize, dirs: &[DVec3], out: &mut [f64]) {
     for (k, d) in dirs.iter().enumerate() {
         for i in 0..n {
             out[k * n + i] = d.x * rows3[i] + d.y * rows3[n + i] + d.z * rows3[2 * n + i];

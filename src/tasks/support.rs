@@ -111,6 +111,36 @@ pub fn nearest_inside(polygon: &[[f64; 2]], p: [f64; 2]) -> [f64; 2] {
     }
 }
 
+/// For `p` inside the convex polygon (counter-clockwise, at least 3 vertices): its distance to the
+/// nearest edge line and that edge's outward unit normal. For a point inside a convex polygon the
+/// nearest edge line is the nearest edge, so this is the distance to the boundary. `None` when `p` is
+/// outside or the polygon has no interior.
+pub fn depth_inside(polygon: &[[f64; 2]], p: [f64; 2]) -> Option<(f64, [f64; 2])> {
+    let n = polygon.len();
+    if n < 3 {
+        return None;
+    }
+    let mut best: Option<(f64, [f64; 2])> = None;
+    for k in 0..n {
+        let a = polygon[k];
+        let b = polygon[(k + 1) % n];
+        let d = [b[0] - a[0], b[1] - a[1]];
+        let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        if len < 1e-12 {
+            continue;
+        }
+        // Left of a counter-clockwise edge is inside.
+        let depth = (d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0])) / len;
+        if depth < 0.0 {
+            return None;
+        }
+        if best.is_none_or(|(b, _)| depth < b) {
+            best = Some((depth, [d[1] / len, -d[0] / len]));
+        }
+    }
+    best
+}
+
 fn closest_on_segment(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> [f64; 2] {
     let d = [b[0] - a[0], b[1] - a[1]];
     let len2 = d[0] * d[0] + d[1] * d[1];
@@ -124,6 +154,19 @@ fn closest_on_segment(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> [f64; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn depth_inside_a_square() {
+        let square = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let (depth, outward) = depth_inside(&square, [0.9, 0.4]).unwrap();
+        assert!((depth - 0.1).abs() < 1e-12);
+        assert!((outward[0] - 1.0).abs() < 1e-12 && outward[1].abs() < 1e-12, "{outward:?}");
+        let (depth, outward) = depth_inside(&square, [0.5, 0.02]).unwrap();
+        assert!((depth - 0.02).abs() < 1e-12);
+        assert!(outward[0].abs() < 1e-12 && (outward[1] + 1.0).abs() < 1e-12, "{outward:?}");
+        assert!(depth_inside(&square, [1.2, 0.5]).is_none());
+        assert!(depth_inside(&square[..2], [0.5, 0.0]).is_none());
+    }
 
     #[test]
     fn hull_of_square_with_inner_point() {
