@@ -9,7 +9,7 @@
 //! The wait for a frame sleeps, then spins for its last `spin` microseconds (default
 //! [`DEFAULT_SPIN_US`]), because a plain sleep wakes late: on the development machine (a virtual
 //! machine) a 500 µs `thread::sleep` overslept by 137 µs at the median and 1.1 ms at the 99th
-//! percentile, while a 50 µs one overslept by 5 µs. Spinning the whole wait (`spin=1000` at 1000 Hz)
+//! percentile, while a 50 µs one overslept by 5 µs. Spinning the whole wait (the default at 1000 Hz)
 //! also keeps the core and its caches awake between frames, as a dedicated real-time core would.
 //!
 //! `time_s` is the recording's own time (continuing to grow across loops), the stream index counts
@@ -23,9 +23,11 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Default length of the spinning end of each wait, microseconds: enough to absorb a short sleep's
-/// wake-up delay at the cost of a few per cent of one core at 100 Hz.
-pub const DEFAULT_SPIN_US: u64 = 200;
+/// Default length of the spinning end of each wait, microseconds: a sleep's wake-up delay reached
+/// 1.1 ms at the 99th percentile on the development machine, so the last millisecond spins. That is
+/// a tenth of a core at 100 Hz and the whole core at 1000 Hz, where the replay then stands in for a
+/// device read by a core dedicated to the session.
+pub const DEFAULT_SPIN_US: u64 = 1000;
 
 /// A recording played at its own rate.
 pub struct ReplayDevice {
