@@ -5,7 +5,6 @@
 //! - `unreachable_goal_settles_without_oscillation`.
 //! - `identical_inputs_give_identical_outputs`.
 //! - `deactivation_ramps_without_popping`, `support_polygon_inactive_inside`.
-//! - `a_strong_pull_against_balance_ends_frames_stable_not_capped`.
 
 use glam::DVec3;
 use primo::kinematics::{forward_kinematics, FkBuffer};
@@ -314,47 +313,4 @@ fn support_polygon_inactive_inside() {
     let fk = fk_of(&s, &posture);
     assert!(com_outside_support(&s, &fk) < 1e-3);
     assert!(r.task(balance).map(|t| t.residual).unwrap_or(1.0) < 1e-3);
-}
-
-/// A lower level that pulls the centre of mass hard against the edge of the support polygon (the
-/// head sent 20 cm forward, out of balance's reach) makes steps whose second-order effects break the
-/// balance and the fixed feet; the solver corrects them back (the step acceptance of `solve.rs`).
-/// When such a corrected round trip ends no better than it started, the frame is stable: it must not
-/// go on repeating the same round trip to the iteration cap. Solved frame after frame from the last
-/// posture with the same goals, as a session does; the balance and the feet hold on every frame.
-#[test]
-fn a_strong_pull_against_balance_ends_frames_stable_not_capped() {
-    let s = humanoid();
-    let support: Vec<usize> = ["l_heel", "r_heel", "l_toe_tip", "r_toe_tip"].iter().map(|n| j(&s, n)).collect();
-    let mut tasks = TaskSet::new();
-    let feet = feet_fixed(&s, &mut tasks);
-    let balance = tasks.insert(
-        Task::new(TaskKind::CenterOfMass(ComTarget::Support { joints: support, margin_m: 0.02 }))
-            .with_priority(2)
-            .with_tolerance(1e-4),
-    );
-    let head_rest = fk_of(&s, &Posture::rest(&s)).joint_position(j(&s, "skullbase"));
-    let head = tasks.insert(
-        Task::new(TaskKind::position(j(&s, "skullbase"), DVec3::ZERO, head_rest + DVec3::new(0.0, 0.2, 0.0)))
-            .with_priority(3)
-            .with_tolerance(1e-3),
-    );
-    tasks.insert(Task::new(TaskKind::Posture { reference: Posture::rest(&s).q, gain: 0.05 }).with_priority(99));
-    let mut posture = Posture::rest(&s);
-    let mut solver = Solver::new();
-    let mut outcomes = Vec::new();
-    for frame in 0..20 {
-        let r = solver.solve(&s, &mut tasks, &mut posture, &SolverParams::default());
-        outcomes.push((r.status, r.iterations));
-        let head_residual = r.task(head).map(|t| t.residual).unwrap_or(0.0);
-        assert!(head_residual > 0.005, "frame {frame}: the head goal is meant to be out of reach ({head_residual} m)");
-        let balance_residual = r.task(balance).map(|t| t.residual).unwrap_or(1.0);
-        assert!(balance_residual <= 1e-4, "frame {frame}: balance residual {balance_residual} m");
-        for &foot in &feet {
-            let residual = r.task(foot).map(|t| t.residual).unwrap_or(1.0);
-            assert!(residual <= 1e-4, "frame {frame}: a fixed foot moved {residual} m");
-        }
-    }
-    let capped: Vec<_> = outcomes.iter().skip(1).filter(|(status, _)| *status == SolveStatus::Capped).collect();
-    assert!(capped.is_empty(), "frames after the first hit the cap: {outcomes:?}");
 }

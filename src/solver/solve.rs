@@ -298,12 +298,10 @@ impl Solver {
         // keeps pushing (an unreachable or conflicting goal) makes steps whose second-order effects
         // leak into the higher levels. So each step is checked against the last accepted posture in
         // the lexicographic order of the level errors (highest level first). A step that made a level
-        // worse (beyond its tolerance) before any higher level improved is followed by up to four
+        // worse (beyond its tolerance) before any higher level improved is followed by up to two
         // correction steps that solve only the levels down to the one that got worse (a Newton
         // projection back onto what the higher levels require); if that does not restore the order,
-        // the step is undone and retried at half the length. A step and its corrections that end no better
-        // than they started (no level beyond its tolerance improved) end the frame as stable, as a plain
-        // step would: repeating the same round trip cannot do better.
+        // the step is undone and retried at half the length.
         let mut scale = 1.0f64;
         let mut have_previous = false;
         let mut corrections = 0;
@@ -331,8 +329,9 @@ impl Solver {
                         all_met = self.linearize_all(skeleton, tasks, posture, params);
                     }
                     None => {
+                        let plain = corrections == 0;
                         corrections = 0;
-                        if !self.progress(params.stall_ratio) {
+                        if plain && !self.progress(params.stall_ratio) {
                             status = SolveStatus::Stable;
                             break;
                         }
