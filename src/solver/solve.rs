@@ -469,10 +469,7 @@ impl Solver {
         None
     }
 
-    /// True when some level that was not within its tolerance decreased its error by more than
-    /// `ratio` since the previous iteration. A level already within its tolerance does not count: its
-    /// error only moves by rounding (a fixed foot at 1e-9 m "improves" by 1e-13 m at random), and
-    /// counting that kept frames with a settled, unreachable lower goal iterating to the cap.
+    /// True when some level's error decreased by more than `ratio` since the previous iteration.
     fn progress(&self, ratio: f64) -> bool {
         if self.previous_level_error.len() != self.level_error.len() {
             return true;
@@ -480,8 +477,7 @@ impl Solver {
         self.previous_level_error
             .iter()
             .zip(&self.level_error)
-            .zip(&self.level_tolerance)
-            .any(|((before, now), tolerance)| *before > *tolerance && before - now > ratio * before + 1e-15)
+            .any(|(before, now)| before - now > ratio * before + 1e-15)
     }
 
     /// Runs FK and writes every active task onto the stack; fills the posture step and the error of each
