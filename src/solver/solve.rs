@@ -298,7 +298,7 @@ impl Solver {
         // keeps pushing (an unreachable or conflicting goal) makes steps whose second-order effects
         // leak into the higher levels. So each step is checked against the last accepted posture in
         // the lexicographic order of the level errors (highest level first). A step that made a level
-        // worse (beyond its tolerance) before any higher level improved is followed by up to two
+        // worse (beyond its tolerance) before any higher level improved is followed by up to four
         // correction steps that solve only the levels down to the one that got worse (a Newton
         // projection back onto what the higher levels require); if that does not restore the order,
         // the step is undone and retried at half the length.
