@@ -109,9 +109,7 @@ fn node(args: &[&std::ffi::OsStr], envs: &[(&str, &std::ffi::OsStr)], limit: Dur
 fn reference_video_in_headless_chromium() {
     let Some(chromium) = chromium_or_skip("viewer video browser test") else { return };
     let _one_browser = browser_lock();
-    let dir = std::env::temp_dir().join(format!("primo-viewer-video-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_dir("primo-viewer-video");
     let out_dir = root().join("target/viewer-browser");
     let spec = root().join("web/tests/video.spec.mjs");
     let webm = dir.join("reference.webm");
@@ -159,6 +157,14 @@ fn reference_video_in_headless_chromium() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// An empty folder under the system's temporary folder, named for the test and this process.
+fn fresh_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
 fn free_port() -> u16 {
     let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
     l.local_addr().expect("address").port()
@@ -168,9 +174,7 @@ fn free_port() -> u16 {
 fn viewer_page_in_headless_chromium() {
     let Some(chromium) = chromium_or_skip("viewer browser test") else { return };
     let _one_browser = browser_lock();
-    let dir = std::env::temp_dir().join(format!("primo-viewer-browser-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_dir("primo-viewer-browser");
     let recipe = dir.join("clarinet.rhai");
     std::fs::copy(root().join("scripts/clarinet.rhai"), &recipe).expect("recipe copied");
     let log_path = dir.join("primo.log");
@@ -189,42 +193,22 @@ fn viewer_page_in_headless_chromium() {
         .expect("primo starts");
     let mut primo = Primo(child);
     let out_dir = root().join("target/viewer-browser");
-    let start = Instant::now();
-    let mut node = Command::new("node")
-        .arg(root().join("web/tests/viewer.spec.mjs"))
-        .env("PRIMO_URL", format!("http://{addr}/"))
-        .env("PRIMO_RECIPE", &recipe)
-        .env("PRIMO_OUT", &out_dir)
-        .env("CHROMIUM", &chromium)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("node starts");
+    let spec = root().join("web/tests/viewer.spec.mjs");
+    let url = std::ffi::OsString::from(format!("http://{addr}/"));
+    let envs = [
+        ("PRIMO_URL", url.as_os_str()),
+        ("PRIMO_RECIPE", recipe.as_os_str()),
+        ("PRIMO_OUT", out_dir.as_os_str()),
+        ("CHROMIUM", chromium.as_os_str()),
+    ];
     // The script bounds each of its waits; this bounds the whole.
-    let status = loop {
-        if let Some(s) = node.try_wait().expect("node status") {
-            break Some(s);
-        }
-        if start.elapsed() > Duration::from_secs(240) {
-            let _ = node.kill();
-            let _ = node.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let mut report = String::new();
-    if let Some(mut o) = node.stdout.take() {
-        let _ = o.read_to_string(&mut report);
-    }
-    if let Some(mut e) = node.stderr.take() {
-        let _ = e.read_to_string(&mut report);
-    }
+    let (status, report) = node(&[spec.as_os_str()], &envs, Duration::from_secs(240));
     let _ = primo.0.kill();
     let _ = primo.0.wait();
     let primo_log = std::fs::read_to_string(&log_path).unwrap_or_default();
     eprintln!("{report}\nscreenshots in {}\nprimo's log:\n{primo_log}", out_dir.display());
     assert!(status.is_some(), "the browser test did not finish in 240 s");
-    assert!(status.is_some_and(|s| s.success()), "the browser test failed:\n{report}");
+    assert_eq!(status, Some(true), "the browser test failed:\n{report}");
     assert!(primo_log.contains("recipe reloaded"), "the session did not reload the recipe:\n{primo_log}");
     let _ = std::fs::remove_dir_all(&dir);
 }

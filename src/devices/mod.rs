@@ -660,8 +660,5 @@ pub(crate) fn pace_until(deadline: Instant, spin: Duration) {
 
 /// Sleeps until `deadline` (returns at once if it has passed).
 pub(crate) fn sleep_until(deadline: Instant) {
-    let now = Instant::now();
-    if deadline > now {
-        std::thread::sleep(deadline - now);
-    }
+    pace_until(deadline, Duration::ZERO);
 }

@@ -537,15 +537,32 @@ pub fn orthogonalize(v: &mut [f64], basis: &[f64], count: usize, coeffs: &mut [f
         return before;
     }
     project_out(v, basis, count, coeffs);
-    let mut after = norm(v);
-    if after < std::f64::consts::FRAC_1_SQRT_2 * before {
-        project_out(v, basis, count, second);
+    let (after, again) = reproject_if_cancelled(v, before, basis, count, second);
+    if again {
         for (c, d) in coeffs[..count].iter_mut().zip(&second[..count]) {
             *c += d;
         }
-        after = norm(v);
     }
     after
+}
+
+/// The second half of [`orthogonalize`], for a `v` that has had one pass against the basis: when
+/// that pass left less than `1/sqrt(2)` of `before` (its norm before the pass), projects it once more,
+/// with the components of that pass in `second`. Returns the norm of `v` and whether it projected.
+pub fn reproject_if_cancelled(
+    v: &mut [f64],
+    before: f64,
+    basis: &[f64],
+    count: usize,
+    second: &mut [f64],
+) -> (f64, bool) {
+    let after = norm(v);
+    if after < std::f64::consts::FRAC_1_SQRT_2 * before {
+        project_out(v, basis, count, second);
+        (norm(v), true)
+    } else {
+        (after, false)
+    }
 }
 
 /// Cholesky factorisation `A + shift I = R^T R` of a symmetric `A` (`m x m`, row-major; only its

@@ -588,12 +588,8 @@ impl PrioritySolver {
         if basis.len > 0 {
             linalg::project_rows_out(restricted, n, &basis.rows, basis.len, &mut basis.coeffs);
             for (row, row_norm) in restricted.chunks_exact_mut(n).zip(self.row_norm[..m].iter_mut()) {
-                let mut after = linalg::norm(row);
-                if after < std::f64::consts::FRAC_1_SQRT_2 * *row_norm {
-                    basis.project_out(row);
-                    after = linalg::norm(row);
-                }
-                *row_norm = after;
+                (*row_norm, _) =
+                    linalg::reproject_if_cancelled(row, *row_norm, &basis.rows, basis.len, &mut basis.second);
             }
         }
         let noise = NOISE * n as f64 * masked_norm_squared.sqrt();

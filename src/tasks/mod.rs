@@ -465,16 +465,18 @@ pub fn task_error(
             support::convex_hull(&mut scratch.points, &mut scratch.hull);
             support::shrink_polygon(&scratch.hull, *margin_m, &mut scratch.shrunk);
             let c = [fk.com_world.dot(a), fk.com_world.dot(b)];
+            if let Some((depth, outward)) = support::depth_inside(&scratch.shrunk, c) {
+                if depth >= SUPPORT_HOLD_BAND_M {
+                    return None;
+                }
+                scratch.hold_normal = outward;
+                return Some((e, 1));
+            }
             let target = support::nearest_inside(&scratch.shrunk, c);
             let d = [target[0] - c[0], target[1] - c[1]];
             if d[0] == 0.0 && d[1] == 0.0 {
-                return match support::depth_inside(&scratch.shrunk, c) {
-                    Some((depth, outward)) if depth < SUPPORT_HOLD_BAND_M => {
-                        scratch.hold_normal = outward;
-                        Some((e, 1))
-                    }
-                    _ => None,
-                };
+                // On a polygon without interior (one or two support points).
+                return None;
             }
             e[0] = d[0];
             e[1] = d[1];

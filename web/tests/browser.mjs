@@ -15,6 +15,18 @@ export const outDir = process.env.PRIMO_OUT ?? path.join(path.dirname(new URL(im
 
 export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
+/** Waits until `fn(arg)` is truthy in the page, polling every `polling` ms; false (and a line saying
+ *  what it waited for) after `timeout` ms. */
+export async function waitInPage(page, fn, arg, timeout, what, polling) {
+  try {
+    await page.waitForFunction(fn, arg, { timeout, polling });
+    return true;
+  } catch (e) {
+    console.log(`timed out waiting for ${what}`);
+    return false;
+  }
+}
+
 /** Counts checks; each prints one line, `ok: ...` or `FAILED: ...`. */
 export class Checks {
   constructor() { this.passed = 0; this.failed = 0; }

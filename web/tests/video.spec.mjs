@@ -13,7 +13,7 @@
 
 import fs from 'node:fs';
 import path from 'node:path';
-import { Checks, launch, outDir, sleep } from './browser.mjs';
+import { Checks, launch, outDir, sleep, waitInPage } from './browser.mjs';
 
 const mode = process.argv[2];
 /** Seconds of video recorded by `make` (in real time: MediaRecorder records as the canvas is drawn). */
@@ -97,15 +97,7 @@ const probe = () => page.evaluate((redPerS) => {
   };
 }, RED_PER_S);
 
-async function waitFor(fn, arg, timeout, what) {
-  try {
-    await page.waitForFunction(fn, arg, { timeout, polling: 50 });
-    return true;
-  } catch (e) {
-    console.log(`timed out waiting for ${what}`);
-    return false;
-  }
-}
+const waitFor = (fn, arg, timeout, what) => waitInPage(page, fn, arg, timeout, what, 50);
 
 /** Presses the Play/Pause button. In the page (a DOM click, the same listener as a mouse click):
  *  Playwright's mouse click waits for the page to be still for two animation frames, which on

@@ -10,7 +10,7 @@
 
 import fs from 'node:fs';
 import path from 'node:path';
-import { Checks, launch, outDir, sleep } from './browser.mjs';
+import { Checks, launch, outDir, sleep, waitInPage } from './browser.mjs';
 
 const url = process.env.PRIMO_URL ?? 'http://127.0.0.1:7420/';
 const recipe = process.env.PRIMO_RECIPE;
@@ -44,15 +44,7 @@ async function analyse(png) {
   }, { b64: png.toString('base64'), bone: BONE, panel: PANEL_WIDTH });
 }
 
-async function waitFor(fn, arg, timeout, what) {
-  try {
-    await page.waitForFunction(fn, arg, { timeout, polling: 100 });
-    return true;
-  } catch (e) {
-    console.log(`timed out waiting for ${what}`);
-    return false;
-  }
-}
+const waitFor = (fn, arg, timeout, what) => waitInPage(page, fn, arg, timeout, what, 100);
 
 try {
   // The server may still be starting.
