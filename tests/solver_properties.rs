@@ -763,6 +763,86 @@ fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
     assert!(most_passes >= 3, "the clamping loop never needed a third pass");
 }
 
+/// A dof resting exactly on a limit starts the step held there. Over random cases with a third of
+/// the dofs on a limit: every step still equals the oracle for its final clamped set (relative
+/// 1e-9) with every dof inside its limits, held dofs that the levels push outward cost no extra pass
+/// (most such steps take one pass, where an all-free start needs two), and held dofs are released
+/// when a level gains by it. A joint target pulling one dof off its limit moves it (released),
+/// pushing it further out leaves it there in one pass.
+#[test]
+fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
+    let mut rng = Rng(61);
+    let params = StepParams::default();
+    let (mut one_pass_with_held, mut released_total) = (0, 0);
+    for case_index in 0..150 {
+        let case = random_case(&mut rng);
+        let n = case.n;
+        let stack = stack_of(&case, case.levels.len());
+        let mut joints = Joints::free(n);
+        joints.q = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        joints.lo = joints.q.iter().map(|q| q - rng.uniform(0.01, 0.3)).collect();
+        joints.hi = joints.q.iter().map(|q| q + rng.uniform(0.01, 0.3)).collect();
+        let mut on_limit = vec![false; n];
+        for (((q, lo), hi), on) in joints.q.iter_mut().zip(&joints.lo).zip(&joints.hi).zip(&mut on_limit) {
+            match rng.range(0, 5) {
+                0 => *q = *lo,
+                1 => *q = *hi,
+                _ => continue,
+            }
+            *on = true;
+        }
+        if case_index % 3 == 0 {
+            joints.posture = Some((0..n).map(|_| rng.uniform(-0.05, 0.05)).collect());
+        }
+        let step = run(&mut PrioritySolver::new(), &stack, &joints, &params);
+        assert!(step.info.finite);
+        assert!(step.info.passes <= n + 2, "case {case_index}: {} passes", step.info.passes);
+        let mut free = vec![true; n];
+        let mut fixed = vec![0.0; n];
+        for j in 0..n {
+            let value = step.q_out[j];
+            assert!(joints.lo[j] <= value && value <= joints.hi[j], "case {case_index}: q_out[{j}] = {value} outside");
+            if value == joints.lo[j] || value == joints.hi[j] {
+                free[j] = false;
+                fixed[j] = value - joints.q[j];
+            } else if on_limit[j] {
+                released_total += 1;
+            }
+        }
+        if step.info.passes == 1 && on_limit.iter().zip(&free).any(|(&on, &f)| on && !f) {
+            one_pass_with_held += 1;
+        }
+        let expected = oracle(&case, case.levels.len(), &free, &fixed, joints.posture.as_deref(), &params);
+        let scale = expected.dq.norm().max(1e-3);
+        let difference = distance(&step.dq, expected.dq.as_slice());
+        assert!(difference <= 1e-9 * scale, "case {case_index}: step differs from the oracle by {difference:e}");
+    }
+    assert!(one_pass_with_held > 20, "held dofs rarely saved a pass ({one_pass_with_held} steps)");
+    assert!(released_total > 20, "held dofs were rarely released ({released_total})");
+
+    // One dof on its upper limit, and a joint target on it: inward (below the limit) it is released
+    // and reaches the target; outward it stays on the limit after a single pass.
+    let n = 4;
+    for (goal, released) in [(-0.3, true), (0.3, false)] {
+        let case = Case {
+            n,
+            levels: vec![Level {
+                jacobian: DMatrix::from_row_slice(1, n, &[0.0, 1.0, 0.0, 0.0]),
+                error: DVector::from_element(1, goal),
+            }],
+        };
+        let mut joints = Joints::free(n);
+        joints.hi[1] = 0.0;
+        let step = run(&mut PrioritySolver::new(), &stack_of(&case, 1), &joints, &params);
+        if released {
+            assert!((step.q_out[1] - goal).abs() < 1e-12, "the held dof did not reach the target: {}", step.q_out[1]);
+        } else {
+            assert_eq!(step.q_out[1], 0.0);
+            assert_eq!(step.info.passes, 1);
+        }
+    }
+}
+
 // 7.
 
 /// The posture term lives in the null space of every level: `J_k (dq_with - dq_without) = 0`

@@ -105,10 +105,12 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
             Some(p) => fk.world_from_joint[p],
             None => Transform::IDENTITY,
         };
-        let mut t = Transform {
-            rotation: parent.rotation * DMat3::from_quat(joint.rest_rotation),
-            translation: parent.transform_point(joint.offset_m),
+        let rotation = if joint.rest_rotation == DQuat::IDENTITY {
+            parent.rotation
+        } else {
+            parent.rotation * DMat3::from_quat(joint.rest_rotation)
         };
+        let mut t = Transform { rotation, translation: parent.transform_point(joint.offset_m) };
         let start = skeleton.dof_start(j);
         for (k, dof) in joint.dofs.iter().enumerate() {
             let i = start + k;
@@ -117,7 +119,7 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
             fk.dof_origin_world[i] = t.translation;
             let value = q.get(i).copied().unwrap_or(0.0);
             match dof.kind {
-                DofKind::Rotation => t.rotation *= DMat3::from_axis_angle(dof.axis, value),
+                DofKind::Rotation => t.rotation = rotate_about_local_axis(t.rotation, dof.axis, value),
                 DofKind::Translation => t.translation += axis_world * value,
             }
         }
@@ -139,6 +141,24 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
     }
     let total = fk.subtree_mass_kg[0];
     fk.com_world = if total > 0.0 { fk.subtree_mass_moment[0] / total } else { fk.world_from_joint[0].translation };
+}
+
+/// `rotation * R(axis, angle)`. The humanoid's and most files' degrees of freedom turn about a
+/// local coordinate axis, for which the product only mixes two columns (12 flops, against a general
+/// axis-angle matrix and a 3 x 3 product); other axes take the general path.
+#[inline]
+fn rotate_about_local_axis(rotation: DMat3, axis: DVec3, angle: f64) -> DMat3 {
+    let (s, c) = angle.sin_cos();
+    let [c0, c1, c2] = [rotation.x_axis, rotation.y_axis, rotation.z_axis];
+    if axis == DVec3::X {
+        DMat3::from_cols(c0, c1 * c + c2 * s, c2 * c - c1 * s)
+    } else if axis == DVec3::Y {
+        DMat3::from_cols(c0 * c - c2 * s, c1, c0 * s + c2 * c)
+    } else if axis == DVec3::Z {
+        DMat3::from_cols(c0 * c + c1 * s, c1 * c - c0 * s, c2)
+    } else {
+        rotation * DMat3::from_axis_angle(axis, angle)
+    }
 }
 
 /// Which degrees of freedom a Jacobian may use. `None` means all.
@@ -247,6 +267,21 @@ pub fn rotation_error(from: DQuat, to: DQuat) -> DVec3 {
 mod tests {
     use super::*;
     use crate::skeleton::{Dof, JointSpec};
+
+    /// The two-column products for the coordinate axes equal the general axis-angle product.
+    #[test]
+    fn rotation_about_a_coordinate_axis_matches_the_general_formula() {
+        let parent = DMat3::from_quat(DQuat::from_euler(glam::EulerRot::ZXY, 0.7, -1.2, 2.1));
+        let general_axis = DVec3::new(0.3, -0.5, 0.8).normalize();
+        for axis in [DVec3::X, DVec3::Y, DVec3::Z, general_axis] {
+            for angle in [-2.5, -0.3, 0.0, 1e-9, 0.8, 3.1] {
+                let fast = rotate_about_local_axis(parent, axis, angle);
+                let general = parent * DMat3::from_axis_angle(axis, angle);
+                let difference = (fast - general).to_cols_array().iter().fold(0.0f64, |m, d| m.max(d.abs()));
+                assert!(difference <= 1e-15, "axis {axis}, angle {angle}: {difference:e}");
+            }
+        }
+    }
 
     /// A small branching skeleton with every kind of degree of freedom and a rest rotation.
     pub(crate) fn test_skeleton() -> Skeleton {

@@ -537,7 +537,7 @@ pub fn orthogonalize(v: &mut [f64], basis: &[f64], count: usize, coeffs: &mut [f
         return before;
     }
     project_out(v, basis, count, coeffs);
-    let (after, again) = reproject_if_cancelled(v, before, basis, count, second);
+    let (after, again) = reproject_if_cancelled(v, before, std::f64::consts::FRAC_1_SQRT_2, basis, count, second);
     if again {
         for (c, d) in coeffs[..count].iter_mut().zip(&second[..count]) {
             *c += d;
@@ -547,17 +547,21 @@ pub fn orthogonalize(v: &mut [f64], basis: &[f64], count: usize, coeffs: &mut [f
 }
 
 /// The second half of [`orthogonalize`], for a `v` that has had one pass against the basis: when
-/// that pass left less than `1/sqrt(2)` of `before` (its norm before the pass), projects it once more,
-/// with the components of that pass in `second`. Returns the norm of `v` and whether it projected.
+/// that pass left less than `keep_above` of `before` (its norm before the pass), projects it once
+/// more, with the components of that pass in `second`. Returns the norm of `v` and whether it
+/// projected. [`orthogonalize`] uses the Kahan-Parlett `1/sqrt(2)`, which keeps a vector orthogonal
+/// to working precision; a caller that tracks the remaining components (about `eps * before` after
+/// one pass) can accept more cancellation.
 pub fn reproject_if_cancelled(
     v: &mut [f64],
     before: f64,
+    keep_above: f64,
     basis: &[f64],
     count: usize,
     second: &mut [f64],
 ) -> (f64, bool) {
     let after = norm(v);
-    if after < std::f64::consts::FRAC_1_SQRT_2 * before {
+    if after < keep_above * before {
         project_out(v, basis, count, second);
         (norm(v), true)
     } else {

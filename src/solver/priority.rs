@@ -49,8 +49,29 @@
 //! After a full pass, every free degree of freedom whose `q + dq` leaves `[lo, hi]` is clamped: its
 //! step becomes `limit - q`, it leaves `S` (its column is zeroed on every level), its motion is
 //! subtracted from every task (through `dx_hat`, which is computed with the whole `dq`), and the
-//! hierarchy is solved again; until no new violation, at most `n + 1` passes. A step in which no limit
-//! binds runs exactly one pass of the same code, so it is bit-identical to a step without limits.
+//! hierarchy is solved again; until no new violation. A step in which no limit binds runs exactly
+//! one pass of the same code, so it is bit-identical to a step without limits.
+//!
+//! Baerlocher & Boulic start every step's loop with every dof free. Then a dof that rests on its
+//! limit (where the previous clamped step left it) and that the tasks keep pushing outward costs a
+//! whole extra pass each iteration, only to be clamped again: on the clarinet-shaped benchmark that
+//! was 80 % of all clamps and 0.9 extra passes per step. So a step starts with the movable dofs that
+//! rest exactly on a limit *held* there (an active-set warm start that depends only on `q` and the
+//! limits, so identical inputs still give identical outputs), and its first pass decides, for each
+//! held dof, whether to release it for the next pass:
+//!
+//! - its free step is predicted to first order from that pass (see `PrioritySolver::predict_level`);
+//!   released only when the prediction points inside the range, since otherwise the loop would
+//!   clamp it right back;
+//! - and its Lagrange multiplier must say that moving it inward improves the first level that
+//!   would feel the motion the free dofs cannot compensate (see `PrioritySolver::release_held`). A
+//!   held dof that only a lower level, or only the posture term, would like to move stays held when
+//!   a higher level would lose by it: releasing such a dof on the prediction alone made an
+//!   unreachable reach oscillate by a fraction of a milliradian at a limit, step after step.
+//!
+//! After the first pass the loop only adds clamps, so it ends within `n + 2` passes (`n + 1` when no
+//! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). The final pass is an exact
+//! solve of the hierarchy with its clamped set, like every pass.
 
 use super::linalg;
 use super::stack::TaskStack;
@@ -183,13 +204,18 @@ pub struct StepInfo {
 /// Bound, in units of the relative rounding of a row of `Jt`, on how far from orthogonal to the
 /// previous levels' basis a new basis vector may be before it is orthogonalised against that basis.
 ///
-/// The rows of `Jt` are orthogonal to the basis to working precision (the projection is repeated on
-/// cancellation), but a new basis vector is a combination `sum_i a_i Jt_i / nu` of them, and its
-/// components along the old basis can grow like `sum_i |a_i| |Jt_i| / nu`: about a condition number,
-/// `|Jt|_F / sigma_k`. The solver carries that factor through its Gram-Schmidt coefficients and, above
-/// this bound, spends a pass against the whole basis (`2 r n` multiply-adds) on the vector. Below it,
-/// the loss of orthogonality stays within a few dozen ulps, the order of the basis's own rounding.
-pub const REORTHOGONALIZE_ABOVE: f64 = 32.0;
+/// One projection pass leaves a row of `Jt` with components along the basis of about `eps` times its
+/// norm before the pass, so a row that lost most of its norm is relatively less orthogonal; a row
+/// left with less than `1 / REORTHOGONALIZE_ABOVE` of its norm is projected a second time. A new
+/// basis vector is a combination `sum_i a_i Jt_i / nu` of the rows, and its components along the old
+/// basis can grow like `sum_i |a_i| e_i / nu` (`e_i` the rows' error bounds): about a condition
+/// number, `|Jt|_F / sigma_k`. The solver carries that factor through its Gram-Schmidt coefficients
+/// and, above this bound, spends a pass against the whole basis (`2 r n` multiply-adds) on the
+/// vector. Below it the loss of orthogonality stays within a few hundred ulps (around `1e-13`), a
+/// thousand times below what the projector tests allow (`|P^2 - P| <= 1e-12` is met with a factor
+/// 10 to spare; a bound of 1000 measured `3.5e-12` on one case). The bound used to be 32; 256 keeps
+/// most of the eigen path's small-singular-value directions of the clarinet set from a full pass.
+pub const REORTHOGONALIZE_ABOVE: f64 = 256.0;
 
 /// Rounding noise of a restricted Jacobian, relative to `n * |J S|_F`: singular values at or below it
 /// carry no information and are left out of the damped solution too (with damping on they would
@@ -204,6 +230,11 @@ const NOISE: f64 = f64::EPSILON;
 /// and Jacobian entries below a metre, the damping region is the stricter bound anyway.
 const CHOLESKY_MAX_CONDITION: f64 = 100.0;
 
+/// A singular direction of an eigen-path level whose singular value is within this factor of the
+/// level's largest is taken as orthogonal to the level's earlier directions (see
+/// `PrioritySolver::solve_level_eigen`).
+const LEVEL_ORTHOGONAL_WITHIN: f64 = 4.0;
+
 /// Largest level (in rows) whose on-request smallest singular value is computed in a stack buffer;
 /// larger levels allocate for that report.
 const STACK_GRAM: usize = 24;
@@ -212,6 +243,8 @@ const STACK_GRAM: usize = 24;
 /// length `n`), with its Gram-Schmidt scratch.
 #[derive(Debug, Clone, Default)]
 struct Basis {
+    /// Length of a row: the degrees of freedom of the current step.
+    n: usize,
     /// `len` rows of length `n` (capacity `n x n`).
     rows: Vec<f64>,
     len: usize,
@@ -223,7 +256,9 @@ struct Basis {
 }
 
 impl Basis {
+    /// Sizes the scratch for steps of `n` dofs and levels of up to `max_rows` rows.
     fn reserve(&mut self, n: usize, max_rows: usize) {
+        self.n = n;
         grow(&mut self.rows, n * n, 0.0);
         grow(&mut self.coeffs, 2 * n, 0.0);
         grow(&mut self.second, n, 0.0);
@@ -239,16 +274,19 @@ impl Basis {
     /// since `level_start` (and against the whole basis when its error bound says so). `source_error`
     /// bounds the components of `source * scale` along the rows before `level_start`, in units of the
     /// relative rounding of a row of `Jt`. The vector is dropped when less than `min_fraction` of its
-    /// norm survives. Returns whether it was appended.
+    /// norm survives. Returns whether it was appended. `Orthogonality::Known` skips the pass against
+    /// the level's rows, for a vector that is orthogonal to them to working precision by
+    /// construction.
     fn append(
         &mut self,
-        n: usize,
         level_start: usize,
         source: &[f64],
         scale: f64,
         source_error: f64,
         min_fraction: f64,
+        to_level: Orthogonality,
     ) -> bool {
+        let n = self.n;
         if self.len >= n {
             return false;
         }
@@ -260,10 +298,13 @@ impl Basis {
         let initial = linalg::norm(v);
         let level_rows = &done[level_start * n..];
         let added = self.len - level_start;
-        let mut remaining = linalg::orthogonalize(v, level_rows, added, &mut self.coeffs, &mut self.second);
         let mut error = source_error;
-        for (c, g) in self.coeffs[..added].iter().zip(&self.growth[..added]) {
-            error += c.abs() * g;
+        let mut remaining = initial;
+        if to_level == Orthogonality::Unknown {
+            remaining = linalg::orthogonalize(v, level_rows, added, &mut self.coeffs, &mut self.second);
+            for (c, g) in self.coeffs[..added].iter().zip(&self.growth[..added]) {
+                error += c.abs() * g;
+            }
         }
         let mut growth = error / remaining;
         // NaN growth (a vector that vanished) counts as untrusted too.
@@ -281,6 +322,36 @@ impl Basis {
         true
     }
 }
+
+/// What is known of a new basis vector's orthogonality to the level's earlier ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Orthogonality {
+    /// Orthogonalise it (Gram-Schmidt).
+    Unknown,
+    /// Orthogonal to working precision by construction.
+    Known,
+}
+
+/// How a level was solved, for [`PrioritySolver::predict_level`].
+#[derive(Debug, Clone, Copy)]
+enum LevelSolve {
+    /// `self.factor` holds the Cholesky factor of the level's Gram matrix.
+    Cholesky,
+    /// `self.directions`, `self.eigenvectors` and `self.sigma` hold its singular triplets; those at
+    /// or above `threshold` and `noise` span its projector.
+    Eigen { threshold: f64, noise: f64 },
+    /// Solved through `Jt^T Jt` (more rows than dofs): no prediction, every held dof is released.
+    Normal,
+}
+
+/// A held dof's multiplier on a level counts when the level's residual has more than this component
+/// (metres or radians, in the level's weighted units) along the motion the free dofs cannot
+/// compensate: a nanometre, far above the rounding of a met level's linearised residual.
+const MULTIPLIER_SIGNIFICANT: f64 = 1e-9;
+/// ... and when that motion is real: above a tenth of the default rank threshold (task units per
+/// radian or metre), well above the rounding left by compensating a column the free dofs can
+/// compensate (around `1e-11`).
+const UNCOMPENSATED_SIGNIFICANT: f64 = 1e-7;
 
 /// Grows `v` to at least `len` entries (never shrinks, never reallocates once large enough).
 fn grow<T: Clone>(v: &mut Vec<T>, len: usize, value: T) {
@@ -321,8 +392,9 @@ pub struct PrioritySolver {
     gram_offset: Vec<usize>,
     /// The current level's restricted Jacobian `Jt` (`m x n`).
     restricted_jacobian: Vec<f64>,
-    /// Norms of the rows of `Jt` (`m`).
-    row_norm: Vec<f64>,
+    /// Bound on the components of each row of `Jt` along the previous levels' basis, in units of
+    /// the rounding of one pass (`m`): the row's norm before its last projection pass.
+    row_error: Vec<f64>,
     /// `Jt Jt^T` (`m x m`), destroyed by the eigen-solver.
     gram: Vec<f64>,
     /// Cholesky factor (`m x m`).
@@ -348,6 +420,32 @@ pub struct PrioritySolver {
     gradient: Vec<f64>,
     /// A left singular vector `Jt v / sigma` (`m`).
     left: Vec<f64>,
+    /// The step's held dofs: the movable dofs resting exactly on a limit when the step began, which
+    /// its first pass keeps there (see [`PrioritySolver::step`]).
+    held: Vec<usize>,
+    /// Per held dof (`held.len() x n`): the motion `d` that moves it by one unit inward-or-outward
+    /// while the free dofs compensate for it on the levels solved so far (undamped), so `d / |d|^2`
+    /// is its column of the projector with that dof free.
+    release_direction: Vec<f64>,
+    /// Per held dof and level (`held.len() x levels`): that level's share of the first-order
+    /// prediction of the dof's step with it free (see [`Self::predict_level`]).
+    release_share: Vec<f64>,
+    /// Per held dof: the posture term's share of that prediction.
+    release_posture_share: Vec<f64>,
+    /// Whether the current pass predicts the held dofs' free steps (the first pass of a step that
+    /// holds any), and whether a level was solved on a path that cannot (then all are released).
+    predicting: bool,
+    prediction_failed: bool,
+    /// A level's motion `J_i d` along a held dof's direction (`m`).
+    release_motion: Vec<f64>,
+    /// Per held dof (`held.len() x release_rows`): every level's motion `J_i d` that the free dofs
+    /// could not compensate (with `d` after that level's compensation).
+    release_uncompensated: Vec<f64>,
+    /// Linearised residual `dx - J dq` of every row after the first pass (`release_rows`).
+    release_residual: Vec<f64>,
+    /// Rows and levels of the stack in the current step.
+    release_rows: usize,
+    level_count_in_step: usize,
 }
 
 impl PrioritySolver {
@@ -377,7 +475,7 @@ impl PrioritySolver {
         grow(&mut self.gram_offset, levels + 1, 0);
         grow(&mut self.restricted_jacobian, max_rows * n, 0.0);
         grow(&mut self.directions, max_rows * n, 0.0);
-        grow(&mut self.row_norm, max_rows, 0.0);
+        grow(&mut self.row_error, max_rows, 0.0);
         grow(&mut self.gram, max_rows * max_rows, 0.0);
         grow(&mut self.factor, max_rows * max_rows, 0.0);
         grow(&mut self.eigenvectors, max_rows * max_rows, 0.0);
@@ -385,6 +483,7 @@ impl PrioritySolver {
         grow(&mut self.sigma, max_rows, 0.0);
         grow(&mut self.compensated, max_rows, 0.0);
         grow(&mut self.solution, max_rows, 0.0);
+        grow(&mut self.release_motion, max_rows, 0.0);
         if max_rows > n {
             grow(&mut self.normal, n * n, 0.0);
             grow(&mut self.normal_vectors, n * n, 0.0);
@@ -450,15 +549,41 @@ impl PrioritySolver {
             return self.reject(q, dq_out, q_out);
         }
 
+        // Dofs resting exactly on a limit (where a previous clamped step left them) start held there.
         self.clamped[..n].fill(false);
+        self.held.clear();
+        for j in 0..n {
+            let on_limit = q[j] == lo[j] || q[j] == hi[j];
+            if movable[j] && on_limit && lo[j] <= q[j] && q[j] <= hi[j] {
+                self.clamped[j] = true;
+                self.clamp_value[j] = q[j];
+                self.held.push(j);
+            }
+        }
+        self.release_rows = stack.levels().last().map_or(0, |l| l.first_row + l.row_count);
+        self.level_count_in_step = stack.levels().len();
+        grow(&mut self.release_direction, self.held.len() * n, 0.0);
+        grow(&mut self.release_share, self.held.len() * stack.levels().len(), 0.0);
+        grow(&mut self.release_posture_share, self.held.len(), 0.0);
+        grow(&mut self.release_uncompensated, self.held.len() * self.release_rows, 0.0);
+        grow(&mut self.release_residual, self.release_rows, 0.0);
         let mut passes = 0;
-        let mut clamped_count = 0;
         loop {
             passes += 1;
+            self.predicting = passes == 1 && !self.held.is_empty();
+            self.prediction_failed = false;
+            if self.predicting {
+                self.release_direction[..self.held.len() * n].fill(0.0);
+                for (k, &j) in self.held.iter().enumerate() {
+                    self.release_direction[k * n + j] = 1.0;
+                }
+                self.release_posture_share[..self.held.len()].fill(0.0);
+            }
             self.solve_pass(stack, q, movable, posture_dq, params);
             if !self.dq[..n].iter().all(|v| v.is_finite()) {
                 return self.reject(q, dq_out, q_out);
             }
+            let released = if self.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
             let mut violations = 0;
             for j in 0..n {
                 if !self.free[j] {
@@ -476,12 +601,13 @@ impl PrioritySolver {
                 self.clamp_value[j] = limit;
                 violations += 1;
             }
-            clamped_count += violations;
-            // Every round clamps at least one of the n dofs, so this ends within n + 1 passes.
-            if violations == 0 {
+            // After the first pass every round clamps at least one of the n dofs, so this ends within
+            // n + 2 passes (n + 1 when no dof starts on a limit).
+            if violations == 0 && released == 0 {
                 break;
             }
         }
+        let clamped_count = self.clamped[..n].iter().filter(|&&c| c).count();
 
         for j in 0..n {
             if self.clamped[j] {
@@ -531,7 +657,13 @@ impl PrioritySolver {
             let (rank, sigma_min) = if m == 0 || n == 0 {
                 (0, f64::INFINITY)
             } else {
-                self.solve_level(level, stack.level_jacobian(level), stack.level_error(level), m, n, params)
+                let jacobian = stack.level_jacobian(level);
+                let (rank, sigma_min, solve) =
+                    self.solve_level(level, jacobian, stack.level_error(level), m, n, params);
+                if self.predicting {
+                    self.predict_level(level, jacobian, rows.first_row, m, n, solve);
+                }
+                (rank, sigma_min)
             };
             self.rank[level] = rank;
             self.level_rows[level] = m;
@@ -547,11 +679,18 @@ impl PrioritySolver {
             }
             self.basis.project_out(posture);
             linalg::axpy(1.0, posture, &mut self.dq[..n]);
+            // With a held dof free, the posture term would move it by about `d . target / |d|^2`.
+            if self.predicting {
+                for (k, d) in self.release_direction.chunks_exact(n).take(self.held.len()).enumerate() {
+                    self.release_posture_share[k] = linalg::dot(d, target) / linalg::dot(d, d);
+                }
+            }
         }
     }
 
     /// Solves one level of `m > 0` rows into `self.dq` and extends the basis; returns the level's
-    /// rank and smallest singular value (NaN: left to [`PrioritySolver::level_sigma_min`]).
+    /// rank, its smallest singular value (NaN: left to [`PrioritySolver::level_sigma_min`]) and the
+    /// path that solved it.
     fn solve_level(
         &mut self,
         level: usize,
@@ -560,7 +699,7 @@ impl PrioritySolver {
         m: usize,
         n: usize,
         params: &StepParams,
-    ) -> (usize, f64) {
+    ) -> (usize, f64, LevelSolve) {
         // What is left to do after the levels above (and the clamped dofs) moved: dx - J dq.
         let compensated = &mut self.compensated[..m];
         linalg::mat_vec(jacobian, n, &self.dq[..n], compensated);
@@ -568,28 +707,39 @@ impl PrioritySolver {
             *c = e - *c;
         }
 
-        // Jt = J S - (J S Q^T) Q, a row projected again when the first pass cancelled most of it.
-        // Every row gets one pass against the basis (two rows at a time), then the rows that lost
-        // most of their norm a second one ([`linalg::orthogonalize`]'s test, row by row).
+        // Jt = J S - (J S Q^T) Q. Every row gets one pass against the basis (two rows at a time),
+        // which leaves components along it of the order of `eps` times the row's norm before the
+        // pass; that norm is the row's error bound, which the basis vectors made from the row carry
+        // (see [`REORTHOGONALIZE_ABOVE`]). A row that lost more than all but `1 / 32` of its norm gets
+        // a second pass, so no row's components along the basis exceed 32 units of its own rounding.
         let restricted = &mut self.restricted_jacobian[..m * n];
         let mask = &self.free_mask[..n];
         let mut masked_norm_squared = 0.0;
-        for ((row, source), row_norm) in
-            restricted.chunks_exact_mut(n).zip(jacobian.chunks_exact(n)).zip(self.row_norm[..m].iter_mut())
+        for ((row, source), row_error) in
+            restricted.chunks_exact_mut(n).zip(jacobian.chunks_exact(n)).zip(self.row_error[..m].iter_mut())
         {
             for ((d, s), w) in row.iter_mut().zip(source).zip(mask) {
                 *d = s * w;
             }
             let before = linalg::dot(row, row);
             masked_norm_squared += before;
-            *row_norm = before.sqrt();
+            *row_error = before.sqrt();
         }
         let basis = &mut self.basis;
         if basis.len > 0 {
             linalg::project_rows_out(restricted, n, &basis.rows, basis.len, &mut basis.coeffs);
-            for (row, row_norm) in restricted.chunks_exact_mut(n).zip(self.row_norm[..m].iter_mut()) {
-                (*row_norm, _) =
-                    linalg::reproject_if_cancelled(row, *row_norm, &basis.rows, basis.len, &mut basis.second);
+            for (row, row_error) in restricted.chunks_exact_mut(n).zip(self.row_error[..m].iter_mut()) {
+                let (after, again) = linalg::reproject_if_cancelled(
+                    row,
+                    *row_error,
+                    1.0 / REORTHOGONALIZE_ABOVE,
+                    &basis.rows,
+                    basis.len,
+                    &mut basis.second,
+                );
+                if again {
+                    *row_error = after;
+                }
             }
         }
         let noise = NOISE * n as f64 * masked_norm_squared.sqrt();
@@ -609,10 +759,131 @@ impl PrioritySolver {
             && linalg::cholesky(gram, m, constant_lambda_squared, factor);
         if cholesky_path {
             self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]].copy_from_slice(gram);
-            (self.solve_level_cholesky(m, n), f64::NAN)
+            (self.solve_level_cholesky(m, n), f64::NAN, LevelSolve::Cholesky)
+        } else if m > n {
+            let (rank, sigma_min) = self.solve_level_normal(m, n, params, noise);
+            (rank, sigma_min, LevelSolve::Normal)
         } else {
-            self.solve_level_eigen(m, n, params, noise)
+            let (rank, sigma_min, threshold) = self.solve_level_eigen(m, n, params, noise);
+            (rank, sigma_min, LevelSolve::Eigen { threshold, noise })
         }
+    }
+
+    /// While a pass holds dofs on their limits: extends, for each held dof, the prediction of its step
+    /// if it were free by this level's contribution, and its compensating direction by this level.
+    ///
+    /// With the held dof `j` free, level `i`'s restricted Jacobian would gain the column
+    /// `J_i P'_(i-1) e_j`, where `P'_(i-1) e_j = d / |d|^2` for the direction `d` (`d_j = 1`) that the
+    /// free dofs make compensate `j`'s motion on the levels above (undamped, with this pass's
+    /// pseudo-inverses). The level's min-norm solution `Jt^T lambda` (`lambda`, its dual, in
+    /// `self.solution`) would then move `j` by about `(J_i d) . lambda / |d|^2`, to first order in
+    /// the change that freeing `j` makes to the level. The sum over the levels and the posture term
+    /// is the prediction; only its sign is used, and a wrong one costs a pass, never a limit.
+    fn predict_level(
+        &mut self,
+        level: usize,
+        jacobian: &[f64],
+        first_row: usize,
+        m: usize,
+        n: usize,
+        solve: LevelSolve,
+    ) {
+        if matches!(solve, LevelSolve::Normal) {
+            self.prediction_failed = true;
+            return;
+        }
+        let jacobian = &jacobian[..m * n];
+        let restricted = &self.restricted_jacobian[..m * n];
+        let levels = self.level_count_in_step;
+        for k in 0..self.held.len() {
+            let d = &mut self.release_direction[k * n..(k + 1) * n];
+            let c = &mut self.release_motion[..m];
+            linalg::mat_vec(jacobian, n, d, c);
+            let weight = 1.0 / linalg::dot(d, d);
+            self.release_share[k * levels + level] = weight * linalg::dot(c, &self.solution[..m]);
+            // d -= pinv(Jt) c: the free dofs' compensation of this level's motion.
+            match solve {
+                LevelSolve::Cholesky => {
+                    linalg::cholesky_solve(&self.factor[..m * m], m, c);
+                    linalg::scale(-1.0, c);
+                    linalg::mat_t_vec_add(restricted, n, c, d);
+                }
+                LevelSolve::Eigen { threshold, noise } => {
+                    let directions = &self.directions[..m * n];
+                    let vectors = &self.eigenvectors[..m * m];
+                    for ((w, u), &sigma) in
+                        directions.chunks_exact(n).zip(vectors.chunks_exact(m)).zip(&self.sigma[..m])
+                    {
+                        if sigma >= threshold && sigma > noise {
+                            linalg::axpy(-linalg::dot(u, c) / (sigma * sigma), w, d);
+                        }
+                    }
+                }
+                LevelSolve::Normal => unreachable!("handled above"),
+            }
+            // What the free dofs cannot compensate of the held dof's motion on this level.
+            let rows = self.release_rows;
+            linalg::mat_vec(jacobian, n, d, &mut self.release_uncompensated[k * rows + first_row..][..m]);
+        }
+    }
+
+    /// After a first pass that held dofs on their limits: releases (unclamps) each held dof whose
+    /// predicted free step points inside its range and whose inward motion would improve the first
+    /// level it affects. Returns the number released.
+    ///
+    /// The second test is the sign of the dof's Lagrange multiplier in the lexicographic problem:
+    /// moving the held dof inward by `t`, with the free dofs compensating on every level they can
+    /// (the direction `d`), changes level `k`'s squared residual `|r_k|^2` by `-2 t r_k . (J_k d)` to
+    /// first order, where `J_k d` is the motion they could not compensate. The first level where that
+    /// term is above rounding decides (then the posture term, `(target - dq) . d`); a dof that no
+    /// level cares about stays held, which changes nothing.
+    fn release_held(&mut self, stack: &TaskStack, q: &[f64], lo: &[f64], posture_dq: Option<&[f64]>) -> usize {
+        let n = stack.n();
+        let rows = self.release_rows;
+        let residual = &mut self.release_residual[..rows];
+        linalg::mat_vec(&stack.jacobian()[..rows * n], n, &self.dq[..n], residual);
+        for (r, e) in residual.iter_mut().zip(&stack.error()[..rows]) {
+            *r = e - *r;
+        }
+        let levels = self.level_count_in_step;
+        let mut released = 0;
+        for (k, &j) in self.held.iter().enumerate() {
+            let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
+            let mut predicted = 0.0;
+            let mut improves = None;
+            let uncompensated = &self.release_uncompensated[k * rows..(k + 1) * rows];
+            for (index, level) in stack.levels().iter().enumerate() {
+                let range = level.first_row..level.first_row + level.row_count;
+                let u = &uncompensated[range.clone()];
+                let rate = linalg::dot(&residual[range], u);
+                let motion = linalg::norm(u);
+                if motion > UNCOMPENSATED_SIGNIFICANT && rate.abs() > MULTIPLIER_SIGNIFICANT * motion {
+                    improves = Some(rate * inward_sign > 0.0);
+                    // The level gains a direction it could not move in: its least-squares step
+                    // along `d` is `(r_k . u) / |u|^2`.
+                    predicted += rate / (motion * motion);
+                    break;
+                }
+                predicted += self.release_share[k * levels + index];
+            }
+            if improves.is_none() {
+                if let Some(target) = posture_dq {
+                    let d = &self.release_direction[k * n..(k + 1) * n];
+                    let rate: f64 = d.iter().zip(target).zip(&self.dq[..n]).map(|((d, t), x)| d * (t - x)).sum();
+                    if rate != 0.0 {
+                        improves = Some(rate * inward_sign > 0.0);
+                    }
+                }
+                predicted += self.release_posture_share[k];
+            }
+            let predicted_inward = predicted * inward_sign > 0.0;
+            let release = self.prediction_failed || (predicted_inward && improves == Some(true));
+            if release || !predicted.is_finite() {
+                self.clamped[j] = false;
+                released += 1;
+            }
+        }
+        released
     }
 
     /// The level's solution and basis when every singular value is above the damping region and the
@@ -626,20 +897,17 @@ impl PrioritySolver {
         linalg::mat_t_vec_add(restricted, n, solution, &mut self.dq[..n]);
 
         // Jt has full row rank, so its orthonormalised rows span its row space. Each row's components
-        // along the old basis are rounding of its own size (growth 1 relative to its norm).
+        // along the old basis are bounded by its `row_error`.
         let start = self.basis.len;
-        for (row, &row_norm) in restricted.chunks_exact(n).zip(&self.row_norm[..m]) {
-            self.basis.append(n, start, row, 1.0, row_norm, 0.0);
+        for (row, &row_error) in restricted.chunks_exact(n).zip(&self.row_error[..m]) {
+            self.basis.append(start, row, 1.0, row_error, 0.0, Orthogonality::Unknown);
         }
         self.basis.len - start
     }
 
-    /// The level's solution and basis from the eigen-decomposition of its Gram matrix, or of
-    /// `Jt^T Jt` when the level has more rows than there are degrees of freedom.
-    fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64) {
-        if m > n {
-            return self.solve_level_normal(m, n, params, noise);
-        }
+    /// The level's solution and basis from the eigen-decomposition of its Gram matrix (`m <= n`);
+    /// returns its rank, smallest singular value and rank threshold.
+    fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64) {
         let restricted = &self.restricted_jacobian[..m * n];
         let eigenvectors = &mut self.eigenvectors[..m * m];
         linalg::symmetric_eigen(&mut self.gram[..m * m], m, Some(&mut *eigenvectors), &mut self.eigenvalues[..m]);
@@ -658,9 +926,13 @@ impl PrioritySolver {
         }
         let threshold = params.rank_abs.max(params.rank_rel * sigma_max);
 
-        // Damped solution: dq += sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2).
+        // Damped solution: dq += sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2), that is
+        // `Jt^T lambda` with the dual `lambda = sum_k u_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)`
+        // (kept in `self.solution` for [`Self::predict_level`]).
         let dq = &mut self.dq[..n];
         let compensated = &self.compensated[..m];
+        let dual = &mut self.solution[..m];
+        dual.fill(0.0);
         for ((w, u), &s) in directions.chunks_exact(n).zip(eigenvectors.chunks_exact(m)).zip(sigma.iter()) {
             let informative = s > noise;
             if !informative {
@@ -673,22 +945,33 @@ impl PrioritySolver {
             }
             let coefficient = linalg::dot(u, compensated) / (s * s + lambda_squared);
             linalg::axpy(coefficient, w, dq);
+            linalg::axpy(coefficient, u, dual);
         }
 
         // Basis: the unit directions w_k / sigma_k above the rank threshold (undamped projector). The
         // rounding of w_k along the old basis is at most sum_i |u_ki| |Jt_i| (relative units).
+        //
+        // The directions are orthogonal in exact arithmetic (`w_i . w_k = u_i^T G u_k = 0`); with a
+        // backward-stable eigen-solver (`G + E = U diag(sigma^2) U^T`, `|E|` a few `m eps |G|`)
+        // the cosine between two of them is about `m eps sigma_max^2 / (sigma_i sigma_k)`. The
+        // directions come in decreasing order, so one within a factor `LEVEL_ORTHOGONAL_WITHIN` of
+        // `sigma_max` is orthogonal to the earlier ones to within `16 m eps` and skips Gram-Schmidt
+        // against them; the smaller ones, whose cosines can reach the rank threshold's reciprocal,
+        // go through it.
         let start = self.basis.len;
         let mut rank = 0;
         for ((w, u), &s) in directions.chunks_exact(n).zip(eigenvectors.chunks_exact(m)).zip(sigma.iter()) {
             if !(s >= threshold && s > noise) {
                 continue;
             }
-            let inherited: f64 = u.iter().zip(&self.row_norm[..m]).map(|(a, b)| a.abs() * b).sum();
-            if self.basis.append(n, start, w, 1.0 / s, inherited / s, 0.5) {
+            let inherited: f64 = u.iter().zip(&self.row_error[..m]).map(|(a, b)| a.abs() * b).sum();
+            let to_level =
+                if s * LEVEL_ORTHOGONAL_WITHIN >= sigma_max { Orthogonality::Known } else { Orthogonality::Unknown };
+            if self.basis.append(start, w, 1.0 / s, inherited / s, 0.5, to_level) {
                 rank += 1;
             }
         }
-        (rank, sigma_min)
+        (rank, sigma_min, threshold)
     }
 
     /// A tall level (`m > n` rows, for example every marker of a full marker set on one level): the
@@ -745,8 +1028,8 @@ impl PrioritySolver {
                 // the Gram path.
                 let left = &mut self.left[..m];
                 linalg::mat_vec(restricted, n, v, left);
-                let inherited: f64 = left.iter().zip(&self.row_norm[..m]).map(|(u, r)| (u / s).abs() * r).sum();
-                if self.basis.append(n, start, v, 1.0, inherited / s, 0.5) {
+                let inherited: f64 = left.iter().zip(&self.row_error[..m]).map(|(u, r)| (u / s).abs() * r).sum();
+                if self.basis.append(start, v, 1.0, inherited / s, 0.5, Orthogonality::Unknown) {
                     rank += 1;
                 }
             }

@@ -307,7 +307,7 @@ impl Solver {
         let mut corrections = 0;
         let mut verified = true;
         while has_work && status != SolveStatus::NoTasks {
-            let mut all_met = self.linearize_all(skeleton, tasks, posture, params);
+            let mut all_met = self.linearize_all(skeleton, tasks, posture, params, false);
             verified = true;
             let mut correct_levels = None;
             if have_previous {
@@ -326,7 +326,7 @@ impl Solver {
                             status = SolveStatus::Stable;
                             break;
                         }
-                        all_met = self.linearize_all(skeleton, tasks, posture, params);
+                        all_met = self.linearize_all(skeleton, tasks, posture, params, false);
                     }
                     None => {
                         let plain = corrections == 0;
@@ -352,6 +352,7 @@ impl Solver {
             if iterations >= params.max_iterations {
                 break;
             }
+            self.linearize_all(skeleton, tasks, posture, params, true);
             let posture_dq = match correct_levels {
                 Some(levels) => {
                     self.stack.truncate_levels(levels);
@@ -415,7 +416,7 @@ impl Solver {
         // Never return a posture worse (lexicographically) than the last accepted one, unless the
         // frame had a single iteration (the real-time mode: the next frame corrects it).
         if !verified && have_previous && params.max_iterations > 1 {
-            self.linearize_all(skeleton, tasks, posture, params);
+            self.linearize_all(skeleton, tasks, posture, params, false);
             if self.first_worse_level(iterations <= SLACK_ITERATIONS).is_some() {
                 posture.q.copy_from_slice(&self.q_previous);
                 self.fk_current = false;
@@ -480,21 +481,28 @@ impl Solver {
             .any(|(before, now)| before - now > ratio * before + 1e-15)
     }
 
-    /// Runs FK and writes every active task onto the stack; fills the posture step and the error of each
-    /// level. Returns whether every active task is within tolerance.
+    /// Runs FK (unless it is current) and fills the error of each level; with `jacobians`, also writes
+    /// every active task onto the stack and fills the posture step. Returns whether every active task
+    /// is within tolerance. The acceptance tests need only the errors, so a frame that converges or
+    /// stops after a step never builds the Jacobians at its last posture.
     fn linearize_all(
         &mut self,
         skeleton: &Skeleton,
         tasks: &mut TaskSet,
         posture: &Posture,
         params: &SolverParams,
+        jacobians: bool,
     ) -> bool {
         let n = skeleton.dof_count();
         let Some(fk) = self.fk.0.as_mut() else { return true };
-        forward_kinematics(skeleton, posture, fk);
-        self.fk_current = true;
-        self.stack.reset(n);
-        self.posture_dq.fill(0.0);
+        if !self.fk_current {
+            forward_kinematics(skeleton, posture, fk);
+            self.fk_current = true;
+        }
+        if jacobians {
+            self.stack.reset(n);
+            self.posture_dq.fill(0.0);
+        }
         self.level_error.clear();
         self.level_tolerance.clear();
         let mut all_met = true;
@@ -505,6 +513,9 @@ impl Solver {
                 continue;
             }
             if let TaskKind::Posture { reference, gain } = &task.kind {
+                if !jacobians {
+                    continue;
+                }
                 let g = gain * task.activation;
                 for i in 0..n {
                     if entry.mask[i] {
@@ -518,21 +529,27 @@ impl Solver {
             // bring the priorities back in through the back door.
             let level = if params.mode == SolverMode::Baseline { 1 } else { entry.priority };
             if current_level != Some(level) {
-                self.stack.begin_level(level);
+                if jacobians {
+                    self.stack.begin_level(level);
+                }
                 self.level_error.push(0.0);
                 self.level_tolerance.push(0.0);
                 current_level = Some(level);
             }
-            let residual = tasks::linearize(
-                skeleton,
-                fk,
-                &posture.q,
-                task,
-                &entry.mask,
-                params.up,
-                &mut self.scratch,
-                &mut self.stack,
-            );
+            let residual = if jacobians {
+                tasks::linearize(
+                    skeleton,
+                    fk,
+                    &posture.q,
+                    task,
+                    &entry.mask,
+                    params.up,
+                    &mut self.scratch,
+                    &mut self.stack,
+                )
+            } else {
+                tasks::task_residual(skeleton, fk, &posture.q, task, params.up, &mut self.scratch)
+            };
             if let (Some(e), Some(t)) = (self.level_error.last_mut(), self.level_tolerance.last_mut()) {
                 *e += task.weight * residual * residual;
                 *t += task.weight * task.tolerance * task.tolerance;

@@ -527,7 +527,8 @@ fn perpendicular_basis(axis: DVec3) -> (DVec3, DVec3) {
     (b1, b2)
 }
 
-/// The residual norm of a task's error, and whether it writes rows. For joint targets it needs `q`.
+/// The residual norm of a task's error (what [`linearize`] returns, without writing rows). For joint
+/// targets it needs `q`; a joint target with fewer values than the joint has dofs leaves the rest free.
 pub fn task_residual(
     skeleton: &Skeleton,
     fk: &FkBuffer,
@@ -540,7 +541,7 @@ pub fn task_residual(
         let range = skeleton.dof_range(*joint);
         return range
             .enumerate()
-            .map(|(k, i)| (values.get(k).copied().unwrap_or(0.0) - q[i]).powi(2))
+            .map(|(k, i)| (values.get(k).copied().unwrap_or(q[i]) - q[i]).powi(2))
             .sum::<f64>()
             .sqrt();
     }
