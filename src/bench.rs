@@ -9,7 +9,7 @@
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Dof, JointSpec, Skeleton};
-use crate::solver::{SolveStatus, Solver, SolverParams};
+use crate::solver::{SolveReport, SolveStatus, Solver, SolverParams};
 use crate::tasks::{ComTarget, Task, TaskHandle, TaskKind, TaskSet};
 use glam::DVec3;
 use std::time::Instant;
@@ -256,11 +256,13 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
     let mut posture = trajectory_posture(&skeleton, 0.0);
     let mut per_iteration = Vec::with_capacity(frames);
     let mut passes = 0;
+    // One report reused across frames, as a session does (`Solver::solve_into`).
+    let mut report = SolveReport::default();
     for f in 0..frames {
         let truth = trajectory_posture(&skeleton, (f as f64 + 0.5) * dt * 7.0);
         scenario.set_goals_from(&truth, &mut fk);
         let start = Instant::now();
-        let report = solver.solve(&skeleton, &mut scenario.tasks, &mut posture, &one);
+        solver.solve_into(&skeleton, &mut scenario.tasks, &mut posture, &one, &mut report);
         let us = start.elapsed().as_secs_f64() * 1e6;
         if report.iterations == 1 {
             per_iteration.push(us);
@@ -280,7 +282,7 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
     for f in 1..=frames {
         let truth = trajectory_posture(&skeleton, f as f64 * dt);
         scenario.set_goals_from(&truth, &mut fk);
-        let report = solver.solve(&skeleton, &mut scenario.tasks, &mut posture, &capped);
+        solver.solve_into(&skeleton, &mut scenario.tasks, &mut posture, &capped, &mut report);
         iterations.push(report.iterations as f64);
         if report.status == SolveStatus::Converged {
             converged += 1;

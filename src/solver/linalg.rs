@@ -523,27 +523,36 @@ pub fn project_rows_out(rows: &mut [f64], n: usize, basis: &[f64], count: usize,
     }
 }
 
-/// Orthogonalises `v` against the first `count` orthonormal rows of `basis` and returns its remaining
-/// norm (`v` is left unnormalised). `coeffs` (`count` entries) receives the total components removed,
-/// `second` (`count` entries) is scratch.
+/// Orthogonalises `v` against the first `count` orthonormal rows of `basis`; returns its norm before
+/// and after (`v` is left unnormalised) and whether it took a second pass. `coeffs` (`count`
+/// entries) receives the total components removed, `second` (`count` entries) is scratch.
 ///
-/// One classical Gram-Schmidt pass leaves `v` orthogonal to working precision unless the pass
-/// cancelled most of `v`; a second pass then restores orthogonality ("twice is enough", with the
-/// Kahan-Parlett test: repeat when the norm dropped below `1/sqrt(2)` of its value before the pass).
-/// Without cancellation the second pass would only remove rounding again, so it is skipped.
-pub fn orthogonalize(v: &mut [f64], basis: &[f64], count: usize, coeffs: &mut [f64], second: &mut [f64]) -> f64 {
+/// One classical Gram-Schmidt pass leaves components along the basis of about `eps` times the norm
+/// before the pass, so `v` is orthogonal to working precision unless the pass cancelled most of it;
+/// a second pass then restores orthogonality ("twice is enough"). It runs when the norm dropped below
+/// `keep_above` times its value before the pass: the Kahan-Parlett `1/sqrt(2)` keeps `v` orthogonal
+/// to working precision, a smaller value accepts a known loss (up to `1 / keep_above` ulps) in
+/// exchange for the pass.
+pub fn orthogonalize(
+    v: &mut [f64],
+    basis: &[f64],
+    count: usize,
+    keep_above: f64,
+    coeffs: &mut [f64],
+    second: &mut [f64],
+) -> (f64, f64, bool) {
     let before = norm(v);
     if count == 0 {
-        return before;
+        return (before, before, false);
     }
     project_out(v, basis, count, coeffs);
-    let (after, again) = reproject_if_cancelled(v, before, std::f64::consts::FRAC_1_SQRT_2, basis, count, second);
+    let (after, again) = reproject_if_cancelled(v, before, keep_above, basis, count, second);
     if again {
         for (c, d) in coeffs[..count].iter_mut().zip(&second[..count]) {
             *c += d;
         }
     }
-    after
+    (before, after, again)
 }
 
 /// The second half of [`orthogonalize`], for a `v` that has had one pass against the basis: when
@@ -1109,7 +1118,7 @@ mod tests {
         basis[23 + 5] = 1.0;
         let mut v = a.clone();
         let (mut coeffs, mut second) = ([0.0; 2], [0.0; 2]);
-        orthogonalize(&mut v, &basis, 2, &mut coeffs, &mut second);
+        let _ = orthogonalize(&mut v, &basis, 2, std::f64::consts::FRAC_1_SQRT_2, &mut coeffs, &mut second);
         assert_eq!(v[0], 0.0);
         assert_eq!(v[5], 0.0);
         assert_eq!(v[7], a[7]);

@@ -295,22 +295,42 @@ impl Basis {
         for (vi, si) in v.iter_mut().zip(source) {
             *vi = si * scale;
         }
-        let initial = linalg::norm(v);
         let level_rows = &done[level_start * n..];
         let added = self.len - level_start;
         let mut error = source_error;
-        let mut remaining = initial;
-        if to_level == Orthogonality::Unknown {
-            remaining = linalg::orthogonalize(v, level_rows, added, &mut self.coeffs, &mut self.second);
+        let (initial, mut remaining) = if to_level == Orthogonality::Unknown && added > 0 {
+            // One pass against the level's rows leaves components along them of about `eps`
+            // times the vector's norm before it, which then counts in the error bound like the
+            // rows' own rounding; a second pass is taken only on heavy cancellation.
+            let (before, after, again) = linalg::orthogonalize(
+                v,
+                level_rows,
+                added,
+                1.0 / REORTHOGONALIZE_ABOVE,
+                &mut self.coeffs,
+                &mut self.second,
+            );
             for (c, g) in self.coeffs[..added].iter().zip(&self.growth[..added]) {
                 error += c.abs() * g;
             }
-        }
+            error += if again { after } else { before };
+            (before, after)
+        } else {
+            let norm = linalg::norm(v);
+            (norm, norm)
+        };
         let mut growth = error / remaining;
         // NaN growth (a vector that vanished) counts as untrusted too.
         let trusted = growth <= REORTHOGONALIZE_ABOVE;
         if !trusted {
-            remaining = linalg::orthogonalize(v, done, self.len, &mut self.coeffs, &mut self.second);
+            (_, remaining, _) = linalg::orthogonalize(
+                v,
+                done,
+                self.len,
+                std::f64::consts::FRAC_1_SQRT_2,
+                &mut self.coeffs,
+                &mut self.second,
+            );
             growth = 1.0;
         }
         if !(remaining > min_fraction * initial && remaining > 0.0) {
@@ -438,6 +458,8 @@ pub struct PrioritySolver {
     prediction_failed: bool,
     /// A level's motion `J_i d` along a held dof's direction (`m`).
     release_motion: Vec<f64>,
+    /// Per held dof: whether its `d` is still `e_j` (no level has compensated it yet).
+    release_pristine: Vec<bool>,
     /// Per held dof (`held.len() x release_rows`): every level's motion `J_i d` that the free dofs
     /// could not compensate (with `d` after that level's compensation).
     release_uncompensated: Vec<f64>,
@@ -565,6 +587,7 @@ impl PrioritySolver {
         grow(&mut self.release_direction, self.held.len() * n, 0.0);
         grow(&mut self.release_share, self.held.len() * stack.levels().len(), 0.0);
         grow(&mut self.release_posture_share, self.held.len(), 0.0);
+        grow(&mut self.release_pristine, self.held.len(), true);
         grow(&mut self.release_uncompensated, self.held.len() * self.release_rows, 0.0);
         grow(&mut self.release_residual, self.release_rows, 0.0);
         let mut passes = 0;
@@ -578,6 +601,7 @@ impl PrioritySolver {
                     self.release_direction[k * n + j] = 1.0;
                 }
                 self.release_posture_share[..self.held.len()].fill(0.0);
+                self.release_pristine[..self.held.len()].fill(true);
             }
             self.solve_pass(stack, q, movable, posture_dq, params);
             if !self.dq[..n].iter().all(|v| v.is_finite()) {
@@ -795,35 +819,56 @@ impl PrioritySolver {
         let jacobian = &jacobian[..m * n];
         let restricted = &self.restricted_jacobian[..m * n];
         let levels = self.level_count_in_step;
-        for k in 0..self.held.len() {
+        let rows = self.release_rows;
+        for (k, &j) in self.held.iter().enumerate() {
             let d = &mut self.release_direction[k * n..(k + 1) * n];
             let c = &mut self.release_motion[..m];
-            linalg::mat_vec(jacobian, n, d, c);
-            let weight = 1.0 / linalg::dot(d, d);
+            let uncompensated = &mut self.release_uncompensated[k * rows + first_row..][..m];
+            // Until a level has compensated it, `d` is `e_j` and its motion is column `j`.
+            let pristine = self.release_pristine[k];
+            if pristine {
+                for (ci, row) in c.iter_mut().zip(jacobian.chunks_exact(n)) {
+                    *ci = row[j];
+                }
+                if c.iter().all(|&v| v == 0.0) {
+                    self.release_share[k * levels + level] = 0.0;
+                    uncompensated.fill(0.0);
+                    continue;
+                }
+                self.release_pristine[k] = false;
+            } else {
+                linalg::mat_vec(jacobian, n, d, c);
+            }
+            let weight = if pristine { 1.0 } else { 1.0 / linalg::dot(d, d) };
             self.release_share[k * levels + level] = weight * linalg::dot(c, &self.solution[..m]);
-            // d -= pinv(Jt) c: the free dofs' compensation of this level's motion.
+            // d -= pinv(Jt) c, the free dofs' compensation of this level's motion, which leaves the
+            // level moving by `J_i d - Jt_i pinv(Jt_i) c` (since `J_i x = Jt_i x` for `x` in the
+            // level's row space): nothing on the Cholesky path (full row rank), the components of
+            // `c` along the eigenvectors left out of the projector on the eigen path.
             match solve {
                 LevelSolve::Cholesky => {
                     linalg::cholesky_solve(&self.factor[..m * m], m, c);
                     linalg::scale(-1.0, c);
                     linalg::mat_t_vec_add(restricted, n, c, d);
+                    uncompensated.fill(0.0);
                 }
                 LevelSolve::Eigen { threshold, noise } => {
                     let directions = &self.directions[..m * n];
                     let vectors = &self.eigenvectors[..m * m];
+                    uncompensated.fill(0.0);
                     for ((w, u), &sigma) in
                         directions.chunks_exact(n).zip(vectors.chunks_exact(m)).zip(&self.sigma[..m])
                     {
+                        let along = linalg::dot(u, c);
                         if sigma >= threshold && sigma > noise {
-                            linalg::axpy(-linalg::dot(u, c) / (sigma * sigma), w, d);
+                            linalg::axpy(-along / (sigma * sigma), w, d);
+                        } else {
+                            linalg::axpy(along, u, uncompensated);
                         }
                     }
                 }
                 LevelSolve::Normal => unreachable!("handled above"),
             }
-            // What the free dofs cannot compensate of the held dof's motion on this level.
-            let rows = self.release_rows;
-            linalg::mat_vec(jacobian, n, d, &mut self.release_uncompensated[k * rows + first_row..][..m]);
         }
     }
 
