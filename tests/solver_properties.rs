@@ -216,6 +216,15 @@ struct Joints {
 }
 
 impl Joints {
+    /// Values uniform in [-1, 1], each inside limits a uniform `[near, far)` below and above it.
+    fn boxed(rng: &mut Rng, n: usize, near: f64, far: f64) -> Self {
+        let mut joints = Joints::free(n);
+        joints.q = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        joints.lo = joints.q.iter().map(|q| q - rng.uniform(near, far)).collect();
+        joints.hi = joints.q.iter().map(|q| q + rng.uniform(near, far)).collect();
+        joints
+    }
+
     fn free(n: usize) -> Self {
         Joints {
             q: vec![0.0; n],
@@ -778,10 +787,7 @@ fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
         let case = random_case(&mut rng);
         let n = case.n;
         let stack = stack_of(&case, case.levels.len());
-        let mut joints = Joints::free(n);
-        joints.q = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        joints.lo = joints.q.iter().map(|q| q - rng.uniform(0.01, 0.3)).collect();
-        joints.hi = joints.q.iter().map(|q| q + rng.uniform(0.01, 0.3)).collect();
+        let mut joints = Joints::boxed(&mut rng, n, 0.01, 0.3);
         let mut on_limit = vec![false; n];
         for (((q, lo), hi), on) in joints.q.iter_mut().zip(&joints.lo).zip(&joints.hi).zip(&mut on_limit) {
             match rng.range(0, 5) {
@@ -892,10 +898,7 @@ fn identical_inputs_give_bit_identical_outputs() {
         let other = random_case(&mut rng);
         let n = case.n;
         let stack = stack_of(&case, case.levels.len());
-        let mut joints = Joints::free(n);
-        joints.q = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        joints.lo = joints.q.iter().map(|q| q - rng.uniform(0.0, 0.02)).collect();
-        joints.hi = joints.q.iter().map(|q| q + rng.uniform(0.0, 0.02)).collect();
+        let mut joints = Joints::boxed(&mut rng, n, 0.0, 0.02);
         joints.posture = Some((0..n).map(|_| rng.uniform(-0.1, 0.1)).collect());
         let first = run(&mut solver, &stack, &joints, &params);
         let _ = run(&mut solver, &stack_of(&other, other.levels.len()), &Joints::free(other.n), &params);
