@@ -192,9 +192,10 @@ impl Default for StepParams {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub struct StepInfo {
-    /// Solves of the whole hierarchy: 1 when no limit bound, one more per round of clamping.
+    /// Solves of the whole hierarchy: 1 when no limit bound (or every dof held on its limit stayed
+    /// there), one more per round of clamping or releasing.
     pub passes: usize,
-    /// Degrees of freedom clamped at a limit.
+    /// Degrees of freedom on a limit in the final pass: held there from the start or clamped.
     pub clamped: usize,
     /// False when the input (or the computed step) was not finite; the step is then zero and
     /// `q_out = q`, so the caller keeps its last posture.
