@@ -68,6 +68,10 @@
 //!   held dof that only a lower level, or only the posture term, would like to move stays held when
 //!   a higher level would lose by it: releasing such a dof on the prediction alone made an
 //!   unreachable reach oscillate by a fraction of a milliradian at a limit, step after step.
+//!   When no task level feels the motion, the posture term decides the same way. That has a cost,
+//!   measured on the bench: holding such a dof can leave a damped lower level worse conditioned,
+//!   and 23 frames in 3000 ended capped a millimetre or so beyond a level-4 tolerance, against 12
+//!   with an all-free start. Letting the prediction alone decide there brought the chattering back.
 //!
 //! After the first pass the loop only adds clamps, so it ends within `n + 2` passes (`n + 1` when no
 //! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). The final pass is an exact
