@@ -531,8 +531,10 @@ impl PrioritySolver {
     ///
     /// Writes the step to `dq_out` and the new values to `q_out`. A clamped dof gets `q_out` exactly
     /// at its limit (and `dq_out = limit - q`); every movable dof ends in `[lo, hi]` (when `lo <= hi`;
-    /// an inverted pair clamps to `lo`), so every `q_out` is inside its limits when `q` was. Non-finite `q`, Jacobian, error or posture (or a step that
-    /// overflows) gives `dq = 0`, `q_out = q` and `finite: false`.
+    /// an inverted pair clamps to `lo`), so every `q_out` is inside its limits when `q` was. A dof
+    /// resting exactly on a limit starts held there (see the module docs, "Joint limits").
+    /// Non-finite `q`, Jacobian, error or posture (or a step that overflows) gives `dq = 0`,
+    /// `q_out = q` and `finite: false`.
     ///
     /// # Panics
     /// When a slice is shorter than `stack.n()`.
