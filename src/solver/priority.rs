@@ -348,6 +348,68 @@ impl Basis {
     }
 }
 
+/// The state of a step's held start: which dofs rest on a limit and, during the first pass, the
+/// prediction and multiplier test that decide whether each is released (see
+/// [`PrioritySolver::step`]). Scratch only, sized on first use.
+#[derive(Debug, Clone, Default)]
+struct Release {
+    /// The step's held dofs: the movable dofs resting exactly on a limit when the step began, which
+    /// its first pass keeps there (see [`PrioritySolver::step`]).
+    held: Vec<usize>,
+    /// Per held dof (`held.len() x n`): the motion `d` that moves it by one unit inward-or-outward
+    /// while the free dofs compensate for it on the levels solved so far (undamped), so `d / |d|^2`
+    /// is its column of the projector with that dof free.
+    direction: Vec<f64>,
+    /// Per held dof and level (`held.len() x levels`): that level's share of the first-order
+    /// prediction of the dof's step with it free (see [`PrioritySolver::predict_level`]).
+    share: Vec<f64>,
+    /// Per held dof: the posture term's share of that prediction.
+    posture_share: Vec<f64>,
+    /// Whether the current pass predicts the held dofs' free steps (the first pass of a step that
+    /// holds any), and whether a level was solved on a path that cannot (then all are released).
+    predicting: bool,
+    failed: bool,
+    /// A level's motion `J_i d` along a held dof's direction (`m`).
+    motion: Vec<f64>,
+    /// Per held dof: whether its `d` is still `e_j` (no level has compensated it yet).
+    pristine: Vec<bool>,
+    /// Per held dof (`held.len() x rows`): every level's motion `J_i d` that the free dofs
+    /// could not compensate (with `d` after that level's compensation).
+    uncompensated: Vec<f64>,
+    /// Linearised residual `dx - J dq` of every row after the first pass (`rows`).
+    residual: Vec<f64>,
+    /// Rows and levels of the stack in the current step.
+    rows: usize,
+    levels: usize,
+}
+
+impl Release {
+    /// Sets up a pass: the first one of a step that holds dofs predicts (every direction starts as
+    /// `e_j`), the others do not.
+    fn begin_pass(&mut self, first: bool, stack: &TaskStack) {
+        let (n, held) = (stack.n(), self.held.len());
+        self.predicting = first && held > 0;
+        self.failed = false;
+        if !self.predicting {
+            return;
+        }
+        self.rows = stack.levels().last().map_or(0, |l| l.first_row + l.row_count);
+        self.levels = stack.levels().len();
+        grow(&mut self.direction, held * n, 0.0);
+        grow(&mut self.share, held * self.levels, 0.0);
+        grow(&mut self.posture_share, held, 0.0);
+        grow(&mut self.pristine, held, true);
+        grow(&mut self.uncompensated, held * self.rows, 0.0);
+        grow(&mut self.residual, self.rows, 0.0);
+        self.direction[..held * n].fill(0.0);
+        for (k, &j) in self.held.iter().enumerate() {
+            self.direction[k * n + j] = 1.0;
+        }
+        self.posture_share[..held].fill(0.0);
+        self.pristine[..held].fill(true);
+    }
+}
+
 /// What is known of a new basis vector's orthogonality to the level's earlier ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Orthogonality {
@@ -445,34 +507,8 @@ pub struct PrioritySolver {
     gradient: Vec<f64>,
     /// A left singular vector `Jt v / sigma` (`m`).
     left: Vec<f64>,
-    /// The step's held dofs: the movable dofs resting exactly on a limit when the step began, which
-    /// its first pass keeps there (see [`PrioritySolver::step`]).
-    held: Vec<usize>,
-    /// Per held dof (`held.len() x n`): the motion `d` that moves it by one unit inward-or-outward
-    /// while the free dofs compensate for it on the levels solved so far (undamped), so `d / |d|^2`
-    /// is its column of the projector with that dof free.
-    release_direction: Vec<f64>,
-    /// Per held dof and level (`held.len() x levels`): that level's share of the first-order
-    /// prediction of the dof's step with it free (see [`Self::predict_level`]).
-    release_share: Vec<f64>,
-    /// Per held dof: the posture term's share of that prediction.
-    release_posture_share: Vec<f64>,
-    /// Whether the current pass predicts the held dofs' free steps (the first pass of a step that
-    /// holds any), and whether a level was solved on a path that cannot (then all are released).
-    predicting: bool,
-    prediction_failed: bool,
-    /// A level's motion `J_i d` along a held dof's direction (`m`).
-    release_motion: Vec<f64>,
-    /// Per held dof: whether its `d` is still `e_j` (no level has compensated it yet).
-    release_pristine: Vec<bool>,
-    /// Per held dof (`held.len() x release_rows`): every level's motion `J_i d` that the free dofs
-    /// could not compensate (with `d` after that level's compensation).
-    release_uncompensated: Vec<f64>,
-    /// Linearised residual `dx - J dq` of every row after the first pass (`release_rows`).
-    release_residual: Vec<f64>,
-    /// Rows and levels of the stack in the current step.
-    release_rows: usize,
-    level_count_in_step: usize,
+    /// The held start of the clamping loop and its release test (see [`Release`]).
+    release: Release,
 }
 
 impl PrioritySolver {
@@ -510,7 +546,7 @@ impl PrioritySolver {
         grow(&mut self.sigma, max_rows, 0.0);
         grow(&mut self.compensated, max_rows, 0.0);
         grow(&mut self.solution, max_rows, 0.0);
-        grow(&mut self.release_motion, max_rows, 0.0);
+        grow(&mut self.release.motion, max_rows, 0.0);
         if max_rows > n {
             grow(&mut self.normal, n * n, 0.0);
             grow(&mut self.normal_vectors, n * n, 0.0);
@@ -580,41 +616,24 @@ impl PrioritySolver {
 
         // Dofs resting exactly on a limit (where a previous clamped step left them) start held there.
         self.clamped[..n].fill(false);
-        self.held.clear();
+        self.release.held.clear();
         for j in 0..n {
             let on_limit = q[j] == lo[j] || q[j] == hi[j];
             if movable[j] && on_limit && lo[j] <= q[j] && q[j] <= hi[j] {
                 self.clamped[j] = true;
                 self.clamp_value[j] = q[j];
-                self.held.push(j);
+                self.release.held.push(j);
             }
         }
-        self.release_rows = stack.levels().last().map_or(0, |l| l.first_row + l.row_count);
-        self.level_count_in_step = stack.levels().len();
-        grow(&mut self.release_direction, self.held.len() * n, 0.0);
-        grow(&mut self.release_share, self.held.len() * stack.levels().len(), 0.0);
-        grow(&mut self.release_posture_share, self.held.len(), 0.0);
-        grow(&mut self.release_pristine, self.held.len(), true);
-        grow(&mut self.release_uncompensated, self.held.len() * self.release_rows, 0.0);
-        grow(&mut self.release_residual, self.release_rows, 0.0);
         let mut passes = 0;
         loop {
             passes += 1;
-            self.predicting = passes == 1 && !self.held.is_empty();
-            self.prediction_failed = false;
-            if self.predicting {
-                self.release_direction[..self.held.len() * n].fill(0.0);
-                for (k, &j) in self.held.iter().enumerate() {
-                    self.release_direction[k * n + j] = 1.0;
-                }
-                self.release_posture_share[..self.held.len()].fill(0.0);
-                self.release_pristine[..self.held.len()].fill(true);
-            }
+            self.release.begin_pass(passes == 1, stack);
             self.solve_pass(stack, q, movable, posture_dq, params);
             if !self.dq[..n].iter().all(|v| v.is_finite()) {
                 return self.reject(q, dq_out, q_out);
             }
-            let released = if self.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
+            let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
             let mut violations = 0;
             for j in 0..n {
                 if !self.free[j] {
@@ -691,7 +710,7 @@ impl PrioritySolver {
                 let jacobian = stack.level_jacobian(level);
                 let (rank, sigma_min, solve) =
                     self.solve_level(level, jacobian, stack.level_error(level), m, n, params);
-                if self.predicting {
+                if self.release.predicting {
                     self.predict_level(level, jacobian, rows.first_row, m, n, solve);
                 }
                 (rank, sigma_min)
@@ -711,9 +730,9 @@ impl PrioritySolver {
             self.basis.project_out(posture);
             linalg::axpy(1.0, posture, &mut self.dq[..n]);
             // With a held dof free, the posture term would move it by about `d . target / |d|^2`.
-            if self.predicting {
-                for (k, d) in self.release_direction.chunks_exact(n).take(self.held.len()).enumerate() {
-                    self.release_posture_share[k] = linalg::dot(d, target) / linalg::dot(d, d);
+            if self.release.predicting {
+                for (k, d) in self.release.direction.chunks_exact(n).take(self.release.held.len()).enumerate() {
+                    self.release.posture_share[k] = linalg::dot(d, target) / linalg::dot(d, d);
                 }
             }
         }
@@ -820,34 +839,34 @@ impl PrioritySolver {
         solve: LevelSolve,
     ) {
         if matches!(solve, LevelSolve::Normal) {
-            self.prediction_failed = true;
+            self.release.failed = true;
             return;
         }
         let jacobian = &jacobian[..m * n];
         let restricted = &self.restricted_jacobian[..m * n];
-        let levels = self.level_count_in_step;
-        let rows = self.release_rows;
-        for (k, &j) in self.held.iter().enumerate() {
-            let d = &mut self.release_direction[k * n..(k + 1) * n];
-            let c = &mut self.release_motion[..m];
-            let uncompensated = &mut self.release_uncompensated[k * rows + first_row..][..m];
+        let levels = self.release.levels;
+        let rows = self.release.rows;
+        for (k, &j) in self.release.held.iter().enumerate() {
+            let d = &mut self.release.direction[k * n..(k + 1) * n];
+            let c = &mut self.release.motion[..m];
+            let uncompensated = &mut self.release.uncompensated[k * rows + first_row..][..m];
             // Until a level has compensated it, `d` is `e_j` and its motion is column `j`.
-            let pristine = self.release_pristine[k];
+            let pristine = self.release.pristine[k];
             if pristine {
                 for (ci, row) in c.iter_mut().zip(jacobian.chunks_exact(n)) {
                     *ci = row[j];
                 }
                 if c.iter().all(|&v| v == 0.0) {
-                    self.release_share[k * levels + level] = 0.0;
+                    self.release.share[k * levels + level] = 0.0;
                     uncompensated.fill(0.0);
                     continue;
                 }
-                self.release_pristine[k] = false;
+                self.release.pristine[k] = false;
             } else {
                 linalg::mat_vec(jacobian, n, d, c);
             }
             let weight = if pristine { 1.0 } else { 1.0 / linalg::dot(d, d) };
-            self.release_share[k * levels + level] = weight * linalg::dot(c, &self.solution[..m]);
+            self.release.share[k * levels + level] = weight * linalg::dot(c, &self.solution[..m]);
             // d -= pinv(Jt) c, the free dofs' compensation of this level's motion, which leaves the
             // level moving by `J_i d - Jt_i pinv(Jt_i) c` (since `J_i x = Jt_i x` for `x` in the
             // level's row space): nothing on the Cholesky path (full row rank), the components of
@@ -891,19 +910,19 @@ impl PrioritySolver {
     /// level cares about stays held, which changes nothing.
     fn release_held(&mut self, stack: &TaskStack, q: &[f64], lo: &[f64], posture_dq: Option<&[f64]>) -> usize {
         let n = stack.n();
-        let rows = self.release_rows;
-        let residual = &mut self.release_residual[..rows];
+        let rows = self.release.rows;
+        let residual = &mut self.release.residual[..rows];
         linalg::mat_vec(&stack.jacobian()[..rows * n], n, &self.dq[..n], residual);
         for (r, e) in residual.iter_mut().zip(&stack.error()[..rows]) {
             *r = e - *r;
         }
-        let levels = self.level_count_in_step;
+        let levels = self.release.levels;
         let mut released = 0;
-        for (k, &j) in self.held.iter().enumerate() {
+        for (k, &j) in self.release.held.iter().enumerate() {
             let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
             let mut predicted = 0.0;
             let mut improves = None;
-            let uncompensated = &self.release_uncompensated[k * rows..(k + 1) * rows];
+            let uncompensated = &self.release.uncompensated[k * rows..(k + 1) * rows];
             for (index, level) in stack.levels().iter().enumerate() {
                 let range = level.first_row..level.first_row + level.row_count;
                 let u = &uncompensated[range.clone()];
@@ -916,20 +935,20 @@ impl PrioritySolver {
                     predicted += rate / (motion * motion);
                     break;
                 }
-                predicted += self.release_share[k * levels + index];
+                predicted += self.release.share[k * levels + index];
             }
             if improves.is_none() {
                 if let Some(target) = posture_dq {
-                    let d = &self.release_direction[k * n..(k + 1) * n];
+                    let d = &self.release.direction[k * n..(k + 1) * n];
                     let rate: f64 = d.iter().zip(target).zip(&self.dq[..n]).map(|((d, t), x)| d * (t - x)).sum();
                     if rate != 0.0 {
                         improves = Some(rate * inward_sign > 0.0);
                     }
                 }
-                predicted += self.release_posture_share[k];
+                predicted += self.release.posture_share[k];
             }
             let predicted_inward = predicted * inward_sign > 0.0;
-            let release = self.prediction_failed || (predicted_inward && improves == Some(true));
+            let release = self.release.failed || (predicted_inward && improves == Some(true));
             if release || !predicted.is_finite() {
                 self.clamped[j] = false;
                 released += 1;
