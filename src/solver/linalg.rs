@@ -64,6 +64,22 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     ((acc[0] + acc[2]) + (acc[1] + acc[3])) + tail
 }
 
+/// Whether every entry is finite, without a branch per entry: `x * 0` is `0` for a finite `x` and
+/// NaN for an infinity or a NaN, and summing those in eight lanes lets the loop vectorise (the
+/// solver checks its whole stack, about 1500 entries, on every step).
+pub fn all_finite(v: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 8];
+    let chunks = v.chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, x) in lanes.iter_mut().zip(chunk) {
+            *lane += x * 0.0;
+        }
+    }
+    let total = rest.iter().fold(lanes.iter().sum::<f64>(), |sum, x| sum + x * 0.0);
+    total == 0.0
+}
+
 /// Euclidean norm (no scaling against overflow: Jacobian entries are metres and radians).
 #[inline]
 pub fn norm(a: &[f64]) -> f64 {
@@ -714,8 +730,9 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
                 v[i * n + j] = 0.0;
             }
         } else {
+            let inverse_scale = 1.0 / scale;
             for dk in &mut d[..i] {
-                *dk /= scale;
+                *dk *= inverse_scale;
                 h += *dk * *dk;
             }
             let mut f = d[i - 1];
@@ -739,8 +756,9 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
                 e[j] = g;
             }
             f = 0.0;
+            let inverse_h = 1.0 / h;
             for j in 0..i {
-                e[j] /= h;
+                e[j] *= inverse_h;
                 f += e[j] * d[j];
             }
             let hh = f / (h + h);
@@ -768,8 +786,9 @@ fn tridiagonalize(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
         if h != 0.0 {
             let (head, tail) = v.split_at_mut((i + 1) * n);
             let next = &tail[..=i];
+            let inverse_h = 1.0 / h;
             for (dk, vk) in d[..=i].iter_mut().zip(next) {
-                *dk = vk / h;
+                *dk = vk * inverse_h;
             }
             for j in 0..=i {
                 let row = &mut head[j * n..j * n + i + 1];
@@ -846,14 +865,21 @@ fn tridiagonal_ql(w: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64], want_ve
                     c3 = c2;
                     c2 = c;
                     s2 = s;
-                    g = c * e[i];
+                    let (ei, di) = (e[i], d[i]);
+                    g = c * ei;
                     h = c * p;
-                    r = hypot(p, e[i]);
+                    // The loop is one dependency chain through p, so it is written for latency:
+                    // with t = 1 / r, c = p t and s = e t, and the new p, c d - s g, is
+                    // t (p d - e g), whose bracket is computed while the square root and the
+                    // division run (EISPACK divides twice and forms c and s first).
+                    r = hypot(p, ei);
+                    let t = 1.0 / r;
+                    let bracket = p * di - ei * g;
                     e[i + 1] = s * r;
-                    s = e[i] / r;
-                    c = p / r;
-                    p = c * d[i] - s * g;
-                    d[i + 1] = h + s * (c * g + s * d[i]);
+                    s = ei * t;
+                    c = p * t;
+                    p = t * bracket;
+                    d[i + 1] = h + s * (c * g + s * di);
                     if want_vectors {
                         rotate_rows(w, n, i, i + 1, c, s);
                     }
@@ -877,6 +903,10 @@ fn tridiagonal_ql(w: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64], want_ve
 /// here, and several times cheaper than the libm call), else [`f64::hypot`].
 #[inline]
 fn hypot(a: f64, b: f64) -> f64 {
+    // With FMA, `b * b` runs beside the chain through `a` (the QL loop's).
+    #[cfg(target_feature = "fma")]
+    let sum = a.mul_add(a, b * b);
+    #[cfg(not(target_feature = "fma"))]
     let sum = a * a + b * b;
     if sum.is_finite() && sum > 1e-290 {
         sum.sqrt()
@@ -986,6 +1016,22 @@ fn rotate_rows(a: &mut [f64], m: usize, p: usize, q: usize, c: f64, s: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn all_finite_finds_any_non_finite_entry() {
+        for len in [0usize, 1, 7, 8, 9, 23] {
+            let v: Vec<f64> = (0..len).map(|i| i as f64 - 3.5).collect();
+            assert!(all_finite(&v), "len {len}");
+            for k in 0..len {
+                for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                    let mut w = v.clone();
+                    w[k] = bad;
+                    assert!(!all_finite(&w), "len {len}, entry {k} = {bad}");
+                }
+            }
+        }
+        assert!(all_finite(&[f64::MAX, -f64::MAX, f64::MIN_POSITIVE, -0.0]));
+    }
 
     #[test]
     fn jacobi_reconstructs_a_symmetric_matrix() {

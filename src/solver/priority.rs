@@ -29,7 +29,9 @@
 //!    largest value at which damping or the rank threshold could act (and at least `sqrt(trace G) /
 //!    100`, which keeps the squared condition harmless): the level is solved exactly with
 //!    a Cholesky factor of `G` (`pinv(Jt) = Jt^T G^-1`, or `Jt^T (G + lambda^2 I)^-1` for constant
-//!    damping) and its basis vectors are the rows of `Jt`, orthonormalised;
+//!    damping) and its basis vectors are the rows of `Jt`, orthonormalised (the coefficients of that
+//!    Gram-Schmidt are the Cholesky factor of `G`, so `G` itself is factorised only under constant
+//!    damping);
 //! 4. otherwise the eigen-decomposition `G = U diag(sigma^2) U^T` (Householder tridiagonalisation
 //!    and implicit QL, [`linalg::symmetric_eigen`]) gives the singular directions `w_k = Jt^T u_k`,
 //!    with `sigma_k = |w_k|` (more accurate for small singular values than the square root of an
@@ -281,7 +283,12 @@ impl Basis {
     /// relative rounding of a row of `Jt`. The vector is dropped when less than `min_fraction` of its
     /// norm survives. Returns whether it was appended. `Orthogonality::Known` skips the pass against
     /// the level's rows, for a vector that is orthogonal to them to working precision by
-    /// construction.
+    /// construction. `level_coefficients` (at least as many entries as rows added since
+    /// `level_start`), when given, receives the components of `source * scale` along those rows that
+    /// the orthogonalisation removed, so that `source * scale = sum_j c_j q_j + norm q_new` to
+    /// rounding (a row of the level's triangular factor). Returns that norm when the vector was
+    /// appended.
+    #[allow(clippy::too_many_arguments)]
     fn append(
         &mut self,
         level_start: usize,
@@ -290,10 +297,11 @@ impl Basis {
         source_error: f64,
         min_fraction: f64,
         to_level: Orthogonality,
-    ) -> bool {
+        mut level_coefficients: Option<&mut [f64]>,
+    ) -> Option<f64> {
         let n = self.n;
         if self.len >= n {
-            return false;
+            return None;
         }
         let (done, rest) = self.rows.split_at_mut(self.len * n);
         let v = &mut rest[..n];
@@ -319,8 +327,14 @@ impl Basis {
                 error += c.abs() * g;
             }
             error += if again { after } else { before };
+            if let Some(out) = level_coefficients.as_deref_mut() {
+                out[..added].copy_from_slice(&self.coeffs[..added]);
+            }
             (before, after)
         } else {
+            if let Some(out) = level_coefficients.as_deref_mut() {
+                out[..added].fill(0.0);
+            }
             let norm = linalg::norm(v);
             (norm, norm)
         };
@@ -336,15 +350,20 @@ impl Basis {
                 &mut self.coeffs,
                 &mut self.second,
             );
+            if let Some(out) = level_coefficients {
+                for (o, c) in out[..added].iter_mut().zip(&self.coeffs[level_start..self.len]) {
+                    *o += c;
+                }
+            }
             growth = 1.0;
         }
         if !(remaining > min_fraction * initial && remaining > 0.0) {
-            return false;
+            return None;
         }
         linalg::scale(1.0 / remaining, v);
         self.growth[added] = growth;
         self.len += 1;
-        true
+        Some(remaining)
     }
 }
 
@@ -505,6 +524,8 @@ pub struct PrioritySolver {
     normal_values: Vec<f64>,
     /// `Jt^T dx_hat` (`n`).
     gradient: Vec<f64>,
+    /// A row's Gram-Schmidt coefficients against its level's earlier basis vectors (`max_rows`).
+    gs_coefficients: Vec<f64>,
     /// A left singular vector `Jt v / sigma` (`m`).
     left: Vec<f64>,
     /// The held start of the clamping loop and its release test (see [`Release`]).
@@ -546,6 +567,7 @@ impl PrioritySolver {
         grow(&mut self.sigma, max_rows, 0.0);
         grow(&mut self.compensated, max_rows, 0.0);
         grow(&mut self.solution, max_rows, 0.0);
+        grow(&mut self.gs_coefficients, max_rows, 0.0);
         grow(&mut self.release.motion, max_rows, 0.0);
         if max_rows > n {
             grow(&mut self.normal, n * n, 0.0);
@@ -606,10 +628,10 @@ impl PrioritySolver {
         self.reserve(stack);
         self.n = n;
 
-        let finite_input = q.iter().all(|v| v.is_finite())
-            && stack.jacobian().iter().all(|v| v.is_finite())
-            && stack.error().iter().all(|v| v.is_finite())
-            && posture_dq.is_none_or(|p| p.iter().all(|v| v.is_finite()));
+        let finite_input = linalg::all_finite(q)
+            && linalg::all_finite(stack.jacobian())
+            && linalg::all_finite(stack.error())
+            && posture_dq.is_none_or(linalg::all_finite);
         if !finite_input {
             return self.reject(q, dq_out, q_out);
         }
@@ -805,11 +827,12 @@ impl PrioritySolver {
         };
         let tau = damped_below.max(threshold_bound).max(noise).max(trace.sqrt() / CHOLESKY_MAX_CONDITION);
         let factor = &mut self.factor[..m * m];
-        let cholesky_path = linalg::cholesky(gram, m, -(tau * tau), factor)
-            && linalg::cholesky(gram, m, constant_lambda_squared, factor);
+        // G - tau^2 I positive definite: every singular value is above tau (then G + lambda^2 I is
+        // positive definite too).
+        let cholesky_path = linalg::cholesky(gram, m, -(tau * tau), factor);
         if cholesky_path {
             self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]].copy_from_slice(gram);
-            (self.solve_level_cholesky(m, n), f64::NAN, LevelSolve::Cholesky)
+            (self.solve_level_cholesky(m, n, constant_lambda_squared), f64::NAN, LevelSolve::Cholesky)
         } else if m > n {
             let (rank, sigma_min) = self.solve_level_normal(m, n, params, noise);
             (rank, sigma_min, LevelSolve::Normal)
@@ -958,21 +981,44 @@ impl PrioritySolver {
     }
 
     /// The level's solution and basis when every singular value is above the damping region and the
-    /// rank threshold; `self.factor` holds the Cholesky factor of `G` (of `G + lambda^2 I` for
-    /// constant damping).
-    fn solve_level_cholesky(&mut self, m: usize, n: usize) -> usize {
+    /// rank threshold; `lambda_squared` is the constant damping (0 for continuous damping, which does
+    /// not act on such a level). Leaves the Cholesky factor of `G + lambda^2 I` in `self.factor`.
+    ///
+    /// `Jt` has full row rank, so its rows, orthonormalised in order, span its row space, and the
+    /// Gram-Schmidt coefficients are its LQ factorisation `Jt = L Q`: `G = L L^T`, so `L^T` is the
+    /// Cholesky factor of `G` (to rounding, and better conditioned than a factorisation of `G`
+    /// itself). Without constant damping it is the factor the solve uses, which saves factorising
+    /// `G` a second time; with it, or when a row did not survive the orthogonalisation (not expected
+    /// at a condition number below [`CHOLESKY_MAX_CONDITION`]), `G + lambda^2 I` is factorised.
+    fn solve_level_cholesky(&mut self, m: usize, n: usize, lambda_squared: f64) -> usize {
         let restricted = &self.restricted_jacobian[..m * n];
+        let factor = &mut self.factor[..m * m];
+        // Each row's components along the old basis are bounded by its `row_error`.
+        let start = self.basis.len;
+        let mut factored = lambda_squared == 0.0;
+        for (k, (row, &row_error)) in restricted.chunks_exact(n).zip(&self.row_error[..m]).enumerate() {
+            let coefficients = factored.then(|| &mut self.gs_coefficients[..k]);
+            let norm = self.basis.append(start, row, 1.0, row_error, 0.0, Orthogonality::Unknown, coefficients);
+            match norm {
+                Some(norm) if factored => {
+                    // Column k of L^T: the row's components along the level's earlier vectors, and
+                    // the reciprocal of its own (the layout of `linalg::cholesky`).
+                    for (j, &c) in self.gs_coefficients[..k].iter().enumerate() {
+                        factor[j * m + k] = c;
+                    }
+                    factor[k * m + k] = 1.0 / norm;
+                }
+                _ => factored = false,
+            }
+        }
+        if !factored {
+            // Positive definite: the shifted factorisation of G succeeded.
+            linalg::cholesky(&self.gram[..m * m], m, lambda_squared, factor);
+        }
         let solution = &mut self.solution[..m];
         solution.copy_from_slice(&self.compensated[..m]);
-        linalg::cholesky_solve(&self.factor[..m * m], m, solution);
+        linalg::cholesky_solve(factor, m, solution);
         linalg::mat_t_vec_add(restricted, n, solution, &mut self.dq[..n]);
-
-        // Jt has full row rank, so its orthonormalised rows span its row space. Each row's components
-        // along the old basis are bounded by its `row_error`.
-        let start = self.basis.len;
-        for (row, &row_error) in restricted.chunks_exact(n).zip(&self.row_error[..m]) {
-            self.basis.append(start, row, 1.0, row_error, 0.0, Orthogonality::Unknown);
-        }
         self.basis.len - start
     }
 
@@ -1038,7 +1084,7 @@ impl PrioritySolver {
             let inherited: f64 = u.iter().zip(&self.row_error[..m]).map(|(a, b)| a.abs() * b).sum();
             let to_level =
                 if s * LEVEL_ORTHOGONAL_WITHIN >= sigma_max { Orthogonality::Known } else { Orthogonality::Unknown };
-            if self.basis.append(start, w, 1.0 / s, inherited / s, 0.5, to_level) {
+            if self.basis.append(start, w, 1.0 / s, inherited / s, 0.5, to_level, None).is_some() {
                 rank += 1;
             }
         }
@@ -1100,7 +1146,7 @@ impl PrioritySolver {
                 let left = &mut self.left[..m];
                 linalg::mat_vec(restricted, n, v, left);
                 let inherited: f64 = left.iter().zip(&self.row_error[..m]).map(|(u, r)| (u / s).abs() * r).sum();
-                if self.basis.append(start, v, 1.0, inherited / s, 0.5, Orthogonality::Unknown) {
+                if self.basis.append(start, v, 1.0, inherited / s, 0.5, Orthogonality::Unknown, None).is_some() {
                     rank += 1;
                 }
             }

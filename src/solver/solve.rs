@@ -307,7 +307,12 @@ impl Solver {
         let mut corrections = 0;
         let mut verified = true;
         while has_work && status != SolveStatus::NoTasks {
-            let mut all_met = self.linearize_all(skeleton, tasks, posture, params, false);
+            // The first linearisation of a frame is followed by a step unless the warm start already
+            // meets every task, so it builds the Jacobians at once (the errors come with them); later
+            // ones check the step first and build them only once it is accepted.
+            let first = !have_previous;
+            let mut all_met = self.linearize_all(skeleton, tasks, posture, params, first);
+            let mut jacobians_current = first;
             verified = true;
             let mut correct_levels = None;
             if have_previous {
@@ -327,6 +332,7 @@ impl Solver {
                             break;
                         }
                         all_met = self.linearize_all(skeleton, tasks, posture, params, false);
+                        jacobians_current = false;
                     }
                     None => {
                         let plain = corrections == 0;
@@ -352,7 +358,9 @@ impl Solver {
             if iterations >= params.max_iterations {
                 break;
             }
-            self.linearize_all(skeleton, tasks, posture, params, true);
+            if !jacobians_current {
+                self.linearize_all(skeleton, tasks, posture, params, true);
+            }
             let posture_dq = match correct_levels {
                 Some(levels) => {
                     self.stack.truncate_levels(levels);
