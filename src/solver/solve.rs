@@ -183,6 +183,10 @@ pub struct Solver {
     /// True while `fk` holds the forward kinematics of the posture being solved (set by
     /// `linearize_all`, cleared whenever the posture changes), so the final residuals can reuse it.
     fk_current: bool,
+    /// Whether the last frame was already met at its warm start (no step), which predicts the next
+    /// one: see the first linearisation in [`Solver::solve_into`]. It changes what is computed
+    /// first, never the result.
+    last_frame_met_at_start: bool,
 }
 
 /// `FkBuffer` with a `Default` for the solver's derive.
@@ -308,9 +312,11 @@ impl Solver {
         let mut verified = true;
         while has_work && status != SolveStatus::NoTasks {
             // The first linearisation of a frame is followed by a step unless the warm start already
-            // meets every task, so it builds the Jacobians at once (the errors come with them); later
-            // ones check the step first and build them only once it is accepted.
-            let first = !have_previous;
+            // meets every task, so it builds the Jacobians at once (the errors come with them),
+            // unless the last frame was met at its start, as in a slow or still stretch of a
+            // recording, where they would be thrown away. Later ones check the step first and build
+            // them only once it is accepted. Either way the errors, and so the result, are the same.
+            let first = !have_previous && !self.last_frame_met_at_start;
             let mut all_met = self.linearize_all(skeleton, tasks, posture, params, first);
             let mut jacobians_current = first;
             verified = true;
@@ -440,6 +446,7 @@ impl Solver {
         {
             status = SolveStatus::Converged;
         }
+        self.last_frame_met_at_start = iterations == 0 && status == SolveStatus::Converged;
         report.status = status;
         report.iterations = iterations;
         report.time_us = start.elapsed().as_secs_f64() * 1e6;
