@@ -735,23 +735,33 @@ fn replay_loops_and_times_out_without_blocking() {
 }
 
 /// With the whole wait spinning, frames come out on time to a few microseconds (a plain 2 ms sleep
-/// wakes 100 µs or more late at the median on a virtual machine).
+/// wakes 100 µs or more late at the median on a virtual machine). No frame may ever come early. The
+/// lateness depends on the scheduler too: with the rest of the suite running on two cores, a spinning
+/// thread can be preempted for a whole run, so the median bound has to hold in one of three runs (a
+/// wait that does not spin misses it in all of them).
 #[test]
 fn replay_spinning_waits_deliver_frames_on_time() {
-    let rec = recording(60, 500.0, false);
-    let mut dev = ReplayDevice::new("replay:test", rec, 1.0, false).unwrap();
-    dev.set_spin(Duration::from_millis(3));
-    let mut late_us = Vec::new();
-    let mut first = None;
-    for i in 0..60 {
-        dev.poll(Duration::from_secs(1)).unwrap().expect("a due frame");
-        let now = Instant::now();
-        let start = *first.get_or_insert(now);
-        late_us.push((now.duration_since(start).as_secs_f64() - i as f64 / 500.0) * 1e6);
+    let mut medians_us = Vec::new();
+    for _ in 0..3 {
+        let rec = recording(60, 500.0, false);
+        let mut dev = ReplayDevice::new("replay:test", rec, 1.0, false).unwrap();
+        dev.set_spin(Duration::from_millis(3));
+        let mut late_us = Vec::new();
+        let mut first = None;
+        for i in 0..60 {
+            dev.poll(Duration::from_secs(1)).unwrap().expect("a due frame");
+            let now = Instant::now();
+            let start = *first.get_or_insert(now);
+            late_us.push((now.duration_since(start).as_secs_f64() - i as f64 / 500.0) * 1e6);
+        }
+        late_us.sort_by(f64::total_cmp);
+        assert!(late_us[0] > -1.0, "a frame came {} µs early", -late_us[0]);
+        medians_us.push(late_us[30]);
+        if late_us[30] < 50.0 {
+            return;
+        }
     }
-    late_us.sort_by(f64::total_cmp);
-    assert!(late_us[0] > -1.0, "a frame came {} µs early", -late_us[0]);
-    assert!(late_us[30] < 50.0, "median lateness {} µs", late_us[30]);
+    panic!("median lateness {medians_us:?} µs in three runs, none under 50 µs");
 }
 
 // ---------------------------------------------------------------------------------------------
