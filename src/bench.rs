@@ -239,6 +239,10 @@ pub struct BenchFigures {
     pub frames_per_second_cap20: f64,
     /// Mean passes of the joint-limit clamping loop per iteration (1 = no limit bound).
     pub clamp_passes_per_iteration: f64,
+    /// Median microseconds of the iterations that took a single clamping pass, and their share:
+    /// the cost of one solve of the hierarchy with its linearisation, apart from the clamping loop.
+    pub us_per_iteration_median_one_pass: f64,
+    pub one_pass_share: f64,
     pub frames: usize,
 }
 
@@ -255,6 +259,7 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
     let one = SolverParams { max_iterations: 1, ..SolverParams::default() };
     let mut posture = trajectory_posture(&skeleton, 0.0);
     let mut per_iteration = Vec::with_capacity(frames);
+    let mut one_pass = Vec::with_capacity(frames);
     let mut passes = 0;
     // One report reused across frames, as a session does (`Solver::solve_into`).
     let mut report = SolveReport::default();
@@ -267,6 +272,9 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
         if report.iterations == 1 {
             per_iteration.push(us);
             passes += report.clamp_passes;
+            if report.clamp_passes == 1 {
+                one_pass.push(us);
+            }
         }
     }
 
@@ -290,6 +298,7 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
     }
     let elapsed = start.elapsed().as_secs_f64();
     let clamp_passes_per_iteration = passes as f64 / per_iteration.len().max(1) as f64;
+    let one_pass_share = one_pass.len() as f64 / per_iteration.len().max(1) as f64;
     BenchFigures {
         skeleton: name,
         dofs: skeleton.dof_count(),
@@ -301,6 +310,8 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
         converged_share: converged as f64 / frames.max(1) as f64,
         frames_per_second_cap20: frames as f64 / elapsed.max(1e-12),
         clamp_passes_per_iteration,
+        us_per_iteration_median_one_pass: percentile(&mut one_pass, 0.5),
+        one_pass_share,
         frames,
     }
 }

@@ -343,3 +343,29 @@ fn batch_and_shard() {
     assert_eq!(a_csv, b_csv);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `primo bench --json` prints one JSON object with the fields, for the default humanoid and
+/// for a generated skeleton, with figures that make sense (the clarinet-shaped set has 9 constraints
+/// plus the posture term and the two fixed feet counted apart: 11 tasks on 4 levels).
+#[test]
+fn primo_bench_json_reports_the_required_fields() {
+    for (args, dofs) in [
+        (vec!["bench", "--json", "--frames", "30"], 50u64),
+        (vec!["bench", "--json", "--frames", "10", "--generated", "300"], 300),
+    ] {
+        let out = primo().args(&args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8(out.stdout).unwrap();
+        let figures: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        let number =
+            |key: &str| figures[key].as_f64().unwrap_or_else(|| panic!("{args:?}: no number '{key}' in {text}"));
+        assert_eq!(number("dofs") as u64, dofs, "{args:?}");
+        assert!(number("constraints") >= 9.0 && number("levels") == 4.0, "{args:?}: {text}");
+        assert!(number("us_per_iteration_median") > 0.0, "{args:?}: {text}");
+        assert!(number("iterations_to_converge_median") >= 0.0 && number("iterations_to_converge_median") <= 20.0);
+        assert!(number("frames_per_second_cap20") > 0.0, "{args:?}: {text}");
+        assert!(number("clamp_passes_per_iteration") >= 1.0, "{args:?}: {text}");
+        let share = number("one_pass_share");
+        assert!((0.0..=1.0).contains(&share), "{args:?}: {text}");
+    }
+}

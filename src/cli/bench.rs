@@ -53,6 +53,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         );
         println!("frames per second, cap 20    {:.0}", figures.frames_per_second_cap20);
         println!("clamping passes / iteration  {:.2}", figures.clamp_passes_per_iteration);
+        println!(
+            "  one pass: us (median)      {:.2}  ({:.0} % of iterations)",
+            figures.us_per_iteration_median_one_pass,
+            figures.one_pass_share * 100.0
+        );
     }
     Ok(())
 }
