@@ -22,6 +22,8 @@
 //! assert!((fk.joint_position(1) - DVec3::Y).length() < 1e-12);
 //! ```
 
+pub mod trig;
+
 use crate::posture::Posture;
 use crate::skeleton::{DofKind, Skeleton};
 use glam::{DMat3, DQuat, DVec3};
@@ -62,6 +64,9 @@ pub struct FkBuffer {
     pub subtree_mass_moment: Vec<DVec3>,
     /// Whole-body centre of mass (the root's subtree), world, metres.
     pub com_world: DVec3,
+    /// Sine and cosine of every degree of freedom's value, computed in one pass before the joints.
+    dof_sin: Vec<f64>,
+    dof_cos: Vec<f64>,
 }
 
 impl FkBuffer {
@@ -76,6 +81,8 @@ impl FkBuffer {
             subtree_mass_kg: vec![0.0; nj],
             subtree_mass_moment: vec![DVec3::ZERO; nj],
             com_world: DVec3::ZERO,
+            dof_sin: vec![0.0; nd],
+            dof_cos: vec![1.0; nd],
         }
     }
     pub fn joint_position(&self, joint: usize) -> DVec3 {
@@ -100,6 +107,10 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
         *fk = FkBuffer::new(skeleton);
     }
     let q = &posture.q;
+    let given = q.len().min(fk.dof_sin.len());
+    trig::sin_cos_into(&q[..given], &mut fk.dof_sin[..given], &mut fk.dof_cos[..given]);
+    fk.dof_sin[given..].fill(0.0);
+    fk.dof_cos[given..].fill(1.0);
     for (j, joint) in skeleton.joints().iter().enumerate() {
         let parent = match joint.parent {
             Some(p) => fk.world_from_joint[p],
@@ -119,7 +130,9 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
             fk.dof_origin_world[i] = t.translation;
             let value = q.get(i).copied().unwrap_or(0.0);
             match dof.kind {
-                DofKind::Rotation => t.rotation = rotate_about_local_axis(t.rotation, dof.axis, value),
+                DofKind::Rotation => {
+                    t.rotation = rotate_about_local_axis(t.rotation, dof.axis, value, fk.dof_sin[i], fk.dof_cos[i])
+                }
                 DofKind::Translation => t.translation += axis_world * value,
             }
         }
@@ -146,9 +159,9 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
 /// `rotation * R(axis, angle)`. The humanoid's and most files' degrees of freedom turn about a
 /// local coordinate axis, for which the product only mixes two columns (12 flops, against a general
 /// axis-angle matrix and a 3 x 3 product); other axes take the general path.
+/// `s` and `c` are the sine and cosine of `angle`.
 #[inline]
-fn rotate_about_local_axis(rotation: DMat3, axis: DVec3, angle: f64) -> DMat3 {
-    let (s, c) = angle.sin_cos();
+fn rotate_about_local_axis(rotation: DMat3, axis: DVec3, angle: f64, s: f64, c: f64) -> DMat3 {
     let [c0, c1, c2] = [rotation.x_axis, rotation.y_axis, rotation.z_axis];
     if axis == DVec3::X {
         DMat3::from_cols(c0, c1 * c + c2 * s, c2 * c - c1 * s)
@@ -274,8 +287,9 @@ mod tests {
         let parent = DMat3::from_quat(DQuat::from_euler(glam::EulerRot::ZXY, 0.7, -1.2, 2.1));
         let general_axis = DVec3::new(0.3, -0.5, 0.8).normalize();
         for axis in [DVec3::X, DVec3::Y, DVec3::Z, general_axis] {
-            for angle in [-2.5, -0.3, 0.0, 1e-9, 0.8, 3.1] {
-                let fast = rotate_about_local_axis(parent, axis, angle);
+            for angle in [-2.5f64, -0.3, 0.0, 1e-9, 0.8, 3.1] {
+                let (sin, cos) = angle.sin_cos();
+                let fast = rotate_about_local_axis(parent, axis, angle, sin, cos);
                 let general = parent * DMat3::from_axis_angle(axis, angle);
                 let difference = (fast - general).to_cols_array().iter().fold(0.0f64, |m, d| m.max(d.abs()));
                 assert!(difference <= 1e-15, "axis {axis}, angle {angle}: {difference:e}");
