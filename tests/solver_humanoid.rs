@@ -250,6 +250,59 @@ fn identical_inputs_give_identical_outputs() {
     }
 }
 
+/// What a solver keeps from frame to frame (the forward kinematics of the posture it ended with,
+/// which the next frame starts from, and whether the last frame was met at its start) only saves
+/// work: every frame of a reused solver has the bits of a fresh solver given the same tasks and
+/// posture. And a skeleton with other proportions at the very same joint values is not mistaken for
+/// the last one.
+#[test]
+fn a_reused_solver_gives_the_bits_of_a_fresh_one() {
+    let s = humanoid();
+    let mut tasks = TaskSet::new();
+    feet_fixed(&s, &mut tasks);
+    let hand = tasks.insert(Task::new(TaskKind::position(j(&s, "r_wrist"), DVec3::ZERO, DVec3::ZERO)).with_priority(2));
+    tasks.insert(Task::new(TaskKind::Posture { reference: Posture::rest(&s).q, gain: 0.1 }));
+    let mut posture = Posture::rest(&s);
+    let mut reused = Solver::new();
+    let online = SolverParams { max_iterations: 1, ..SolverParams::default() };
+    let mut met_at_start = 0;
+    for f in 0..40 {
+        // The goal moves for 20 frames, then holds still, so late frames are met at their start.
+        let t = (f.min(20)) as f64 * 0.01;
+        if let Some(TaskKind::Position { goal_m, .. }) = tasks.goal_mut(hand).map(|t| &mut t.kind) {
+            *goal_m = DVec3::new(0.3 - t, 0.35, 1.1 + t);
+        }
+        let params = if f % 2 == 0 { &online } else { &SolverParams::default() };
+        let (mut fresh_tasks, mut fresh_posture) = (tasks.clone(), posture.clone());
+        let fresh_report = Solver::new().solve(&s, &mut fresh_tasks, &mut fresh_posture, params);
+        let report = reused.solve(&s, &mut tasks, &mut posture, params);
+        assert_eq!(report.iterations, fresh_report.iterations, "frame {f}");
+        met_at_start += usize::from(report.iterations == 0);
+        for (a, b) in posture.q.iter().zip(&fresh_posture.q) {
+            assert_eq!(a.to_bits(), b.to_bits(), "frame {f}");
+        }
+        for (a, b) in report.tasks.iter().zip(&fresh_report.tasks) {
+            assert_eq!(a.residual.to_bits(), b.residual.to_bits(), "frame {f}");
+        }
+    }
+    assert!(met_at_start >= 5, "the still goal should be met at the start of later frames ({met_at_start})");
+
+    // Longer shins, the same joint values: the reused solver must not keep the old kinematics.
+    let ron = primo::skeleton::file::skeleton_to_ron(&s);
+    let longer = ron.replace("-0.4426", "-0.5426");
+    assert_ne!(ron, longer, "the shin offset is in the file");
+    let tall = primo::skeleton::file::parse_skeleton_ron(&longer).expect("the edited skeleton parses");
+    let (mut fresh_tasks, mut fresh_posture) = (tasks.clone(), posture.clone());
+    let fresh_report = Solver::new().solve(&tall, &mut fresh_tasks, &mut fresh_posture, &SolverParams::default());
+    let report = reused.solve(&tall, &mut tasks, &mut posture, &SolverParams::default());
+    for (a, b) in report.tasks.iter().zip(&fresh_report.tasks) {
+        assert_eq!(a.residual.to_bits(), b.residual.to_bits());
+    }
+    for (a, b) in posture.q.iter().zip(&fresh_posture.q) {
+        assert_eq!(a.to_bits(), b.to_bits());
+    }
+}
+
 /// Deactivating a task with a ramp makes its activation fall linearly over the ramp, and the body does
 /// not jump: no joint moves more than a small step per frame while the task fades out.
 #[test]

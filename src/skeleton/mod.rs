@@ -199,9 +199,21 @@ pub struct Skeleton {
     lookup: HashMap<String, usize>,
     children: Vec<Vec<usize>>,
     total_mass_kg: f64,
+    /// See [`Skeleton::id`].
+    id: u64,
 }
 
+/// The next [`Skeleton::id`].
+static NEXT_SKELETON_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
 impl Skeleton {
+    /// Identifies this skeleton's kinematic data (joints, offsets, degrees of freedom, masses): every
+    /// skeleton built gets a new one and a clone shares it, since none of that data changes after
+    /// construction. Caches of forward kinematics key on it.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
     /// Builds a skeleton from joint descriptions; sorts them topologically (keeping the given order
     /// where it is already valid) and checks names, parents and axes.
     pub fn new(specs: Vec<JointSpec>) -> Result<Self, SkeletonError> {
@@ -341,6 +353,7 @@ impl Skeleton {
         }
         let total_mass_kg = joints.iter().map(|j| j.mass_kg).sum();
         Ok(Skeleton {
+            id: NEXT_SKELETON_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             name: name.to_string(),
             up,
             joints,
