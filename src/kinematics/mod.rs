@@ -196,23 +196,31 @@ pub fn point_jacobian(
     rows: &mut [f64],
 ) {
     let n = skeleton.dof_count();
-    rows[..3 * n].fill(0.0);
+    let (x_row, rest) = rows[..3 * n].split_at_mut(n);
+    let (y_row, z_row) = rest.split_at_mut(n);
+    x_row.fill(0.0);
+    y_row.fill(0.0);
+    z_row.fill(0.0);
+    // Up the chain, each joint's degrees of freedom straight from the joint (no per-dof lookup).
     let mut j = Some(joint);
     while let Some(k) = j {
-        for i in skeleton.dof_range(k) {
+        let joint = skeleton.joint(k);
+        let start = skeleton.dof_start(k);
+        for (offset, dof) in joint.dofs.iter().enumerate() {
+            let i = start + offset;
             if !allowed(mask, i) {
                 continue;
             }
             let a = fk.dof_axis_world[i];
-            let col = match skeleton.dof(i).kind {
+            let col = match dof.kind {
                 DofKind::Rotation => a.cross(point_world - fk.dof_origin_world[i]),
                 DofKind::Translation => a,
             };
-            rows[i] = col.x;
-            rows[n + i] = col.y;
-            rows[2 * n + i] = col.z;
+            x_row[i] = col.x;
+            y_row[i] = col.y;
+            z_row[i] = col.z;
         }
-        j = skeleton.joint(k).parent;
+        j = joint.parent;
     }
 }
 
@@ -220,19 +228,26 @@ pub fn point_jacobian(
 /// `J dq` (a rotation vector, radians) for a small step `dq`.
 pub fn orientation_jacobian(skeleton: &Skeleton, fk: &FkBuffer, joint: usize, mask: DofMask, rows: &mut [f64]) {
     let n = skeleton.dof_count();
-    rows[..3 * n].fill(0.0);
+    let (x_row, rest) = rows[..3 * n].split_at_mut(n);
+    let (y_row, z_row) = rest.split_at_mut(n);
+    x_row.fill(0.0);
+    y_row.fill(0.0);
+    z_row.fill(0.0);
     let mut j = Some(joint);
     while let Some(k) = j {
-        for i in skeleton.dof_range(k) {
-            if !allowed(mask, i) || skeleton.dof(i).kind != DofKind::Rotation {
+        let joint = skeleton.joint(k);
+        let start = skeleton.dof_start(k);
+        for (offset, dof) in joint.dofs.iter().enumerate() {
+            let i = start + offset;
+            if !allowed(mask, i) || dof.kind != DofKind::Rotation {
                 continue;
             }
             let a = fk.dof_axis_world[i];
-            rows[i] = a.x;
-            rows[n + i] = a.y;
-            rows[2 * n + i] = a.z;
+            x_row[i] = a.x;
+            y_row[i] = a.y;
+            z_row[i] = a.z;
         }
-        j = skeleton.joint(k).parent;
+        j = joint.parent;
     }
 }
 
@@ -244,20 +259,25 @@ pub fn com_jacobian(skeleton: &Skeleton, fk: &FkBuffer, mask: DofMask, rows: &mu
     if total <= 0.0 {
         return;
     }
-    for i in 0..n {
-        if !allowed(mask, i) {
-            continue;
+    let (x_row, rest) = rows[..3 * n].split_at_mut(n);
+    let (y_row, z_row) = rest.split_at_mut(n);
+    for (j, joint) in skeleton.joints().iter().enumerate() {
+        let start = skeleton.dof_start(j);
+        let (m, moment) = (fk.subtree_mass_kg[j], fk.subtree_mass_moment[j]);
+        for (offset, dof) in joint.dofs.iter().enumerate() {
+            let i = start + offset;
+            if !allowed(mask, i) {
+                continue;
+            }
+            let a = fk.dof_axis_world[i];
+            let col = match dof.kind {
+                DofKind::Rotation => a.cross(moment - fk.dof_origin_world[i] * m) / total,
+                DofKind::Translation => a * (m / total),
+            };
+            x_row[i] = col.x;
+            y_row[i] = col.y;
+            z_row[i] = col.z;
         }
-        let j = skeleton.dof_joint(i);
-        let a = fk.dof_axis_world[i];
-        let m = fk.subtree_mass_kg[j];
-        let col = match skeleton.dof(i).kind {
-            DofKind::Rotation => a.cross(fk.subtree_mass_moment[j] - fk.dof_origin_world[i] * m) / total,
-            DofKind::Translation => a * (m / total),
-        };
-        rows[i] = col.x;
-        rows[n + i] = col.y;
-        rows[2 * n + i] = col.z;
     }
 }
 
