@@ -195,88 +195,67 @@ pub fn point_jacobian(
     mask: DofMask,
     rows: &mut [f64],
 ) {
-    let n = skeleton.dof_count();
-    let (x_row, rest) = rows[..3 * n].split_at_mut(n);
-    let (y_row, z_row) = rest.split_at_mut(n);
-    x_row.fill(0.0);
-    y_row.fill(0.0);
-    z_row.fill(0.0);
-    // Up the chain, each joint's degrees of freedom straight from the joint (no per-dof lookup).
-    let mut j = Some(joint);
-    while let Some(k) = j {
-        let joint = skeleton.joint(k);
-        let start = skeleton.dof_start(k);
-        for (offset, dof) in joint.dofs.iter().enumerate() {
-            let i = start + offset;
-            if !allowed(mask, i) {
-                continue;
-            }
-            let a = fk.dof_axis_world[i];
-            let col = match dof.kind {
-                DofKind::Rotation => a.cross(point_world - fk.dof_origin_world[i]),
-                DofKind::Translation => a,
-            };
-            x_row[i] = col.x;
-            y_row[i] = col.y;
-            z_row[i] = col.z;
-        }
-        j = joint.parent;
-    }
+    let chain = std::iter::successors(Some(joint), |&k| skeleton.joint(k).parent);
+    write_columns(skeleton, chain, mask, rows, |_, i, dof| match dof.kind {
+        DofKind::Rotation => Some(fk.dof_axis_world[i].cross(point_world - fk.dof_origin_world[i])),
+        DofKind::Translation => Some(fk.dof_axis_world[i]),
+    });
 }
 
 /// Fills 3 rows with the angular-velocity Jacobian of `joint`'s frame (world axes): the frame turns by
 /// `J dq` (a rotation vector, radians) for a small step `dq`.
 pub fn orientation_jacobian(skeleton: &Skeleton, fk: &FkBuffer, joint: usize, mask: DofMask, rows: &mut [f64]) {
+    let chain = std::iter::successors(Some(joint), |&k| skeleton.joint(k).parent);
+    write_columns(skeleton, chain, mask, rows, |_, i, dof| {
+        (dof.kind == DofKind::Rotation).then(|| fk.dof_axis_world[i])
+    });
+}
+
+/// Fills 3 rows with the Jacobian of the whole-body centre of mass (world, metres per unit of q).
+pub fn com_jacobian(skeleton: &Skeleton, fk: &FkBuffer, mask: DofMask, rows: &mut [f64]) {
+    let total = fk.subtree_mass_kg.first().copied().unwrap_or(0.0);
+    if total <= 0.0 {
+        rows[..3 * skeleton.dof_count()].fill(0.0);
+        return;
+    }
+    write_columns(skeleton, 0..skeleton.joint_count(), mask, rows, |j, i, dof| {
+        let (m, a) = (fk.subtree_mass_kg[j], fk.dof_axis_world[i]);
+        Some(match dof.kind {
+            DofKind::Rotation => a.cross(fk.subtree_mass_moment[j] - fk.dof_origin_world[i] * m) / total,
+            DofKind::Translation => a * (m / total),
+        })
+    });
+}
+
+/// The walk the three Jacobians share: zeroes the 3 rows of `rows` (`n = skeleton.dof_count()`
+/// values each) and writes `column(joint, i, dof)`, when it gives one, into column `i` for every degree
+/// of freedom of `joints` that `mask` allows, taking each joint's degrees of freedom straight from
+/// the joint (no per-dof lookup through the skeleton).
+fn write_columns(
+    skeleton: &Skeleton,
+    joints: impl Iterator<Item = usize>,
+    mask: DofMask,
+    rows: &mut [f64],
+    mut column: impl FnMut(usize, usize, &crate::skeleton::Dof) -> Option<DVec3>,
+) {
     let n = skeleton.dof_count();
     let (x_row, rest) = rows[..3 * n].split_at_mut(n);
     let (y_row, z_row) = rest.split_at_mut(n);
     x_row.fill(0.0);
     y_row.fill(0.0);
     z_row.fill(0.0);
-    let mut j = Some(joint);
-    while let Some(k) = j {
-        let joint = skeleton.joint(k);
+    for k in joints {
         let start = skeleton.dof_start(k);
-        for (offset, dof) in joint.dofs.iter().enumerate() {
-            let i = start + offset;
-            if !allowed(mask, i) || dof.kind != DofKind::Rotation {
-                continue;
-            }
-            let a = fk.dof_axis_world[i];
-            x_row[i] = a.x;
-            y_row[i] = a.y;
-            z_row[i] = a.z;
-        }
-        j = joint.parent;
-    }
-}
-
-/// Fills 3 rows with the Jacobian of the whole-body centre of mass (world, metres per unit of q).
-pub fn com_jacobian(skeleton: &Skeleton, fk: &FkBuffer, mask: DofMask, rows: &mut [f64]) {
-    let n = skeleton.dof_count();
-    rows[..3 * n].fill(0.0);
-    let total = fk.subtree_mass_kg.first().copied().unwrap_or(0.0);
-    if total <= 0.0 {
-        return;
-    }
-    let (x_row, rest) = rows[..3 * n].split_at_mut(n);
-    let (y_row, z_row) = rest.split_at_mut(n);
-    for (j, joint) in skeleton.joints().iter().enumerate() {
-        let start = skeleton.dof_start(j);
-        let (m, moment) = (fk.subtree_mass_kg[j], fk.subtree_mass_moment[j]);
-        for (offset, dof) in joint.dofs.iter().enumerate() {
+        for (offset, dof) in skeleton.joint(k).dofs.iter().enumerate() {
             let i = start + offset;
             if !allowed(mask, i) {
                 continue;
             }
-            let a = fk.dof_axis_world[i];
-            let col = match dof.kind {
-                DofKind::Rotation => a.cross(moment - fk.dof_origin_world[i] * m) / total,
-                DofKind::Translation => a * (m / total),
-            };
-            x_row[i] = col.x;
-            y_row[i] = col.y;
-            z_row[i] = col.z;
+            if let Some(col) = column(k, i, dof) {
+                x_row[i] = col.x;
+                y_row[i] = col.y;
+                z_row[i] = col.z;
+            }
         }
     }
 }

@@ -28,36 +28,50 @@ pub const REDUCED_EXACTLY_BELOW: f64 = 2e5;
 /// AVX2 lacks for 64-bit lanes).
 const ROUNDER: f64 = 6_755_399_441_055_744.0;
 
-/// `sin r` for `|r| <= pi/4`: `r + r^3 (-1/3! + r^2 (1/5! - ...))` to degree 17.
+/// Taylor coefficients of `(sin r - r) / (-r^3)` in `z = r^2`, highest first:
+/// `1/3! - z/5! + ... - z^7/17!`.
+const SIN_TAYLOR: [f64; 8] = [
+    -1.0 / 355_687_428_096_000.0, // -1/17!
+    1.0 / 1_307_674_368_000.0,    // 1/15!
+    -1.0 / 6_227_020_800.0,       // -1/13!
+    1.0 / 39_916_800.0,           // 1/11!
+    -1.0 / 362_880.0,             // -1/9!
+    1.0 / 5_040.0,                // 1/7!
+    -1.0 / 120.0,                 // -1/5!
+    1.0 / 6.0,                    // 1/3!
+];
+/// Taylor coefficients of `(cos r - 1 + r^2/2) / r^4` in `z = r^2`, highest first:
+/// `1/4! - z/6! + ... + z^6/16!`.
+const COS_TAYLOR: [f64; 7] = [
+    1.0 / 20_922_789_888_000.0, // 1/16!
+    -1.0 / 87_178_291_200.0,    // -1/14!
+    1.0 / 479_001_600.0,        // 1/12!
+    -1.0 / 3_628_800.0,         // -1/10!
+    1.0 / 40_320.0,             // 1/8!
+    -1.0 / 720.0,               // -1/6!
+    1.0 / 24.0,                 // 1/4!
+];
+
+/// `sum_k c_k z^(len - 1 - k)` by Horner's rule.
+#[inline(always)]
+fn horner(z: f64, coefficients: &[f64]) -> f64 {
+    coefficients.iter().fold(0.0, |p, c| p * z + c)
+}
+
+/// `sin r` for `|r| <= pi/4`, to degree 17.
 #[inline(always)]
 fn sin_reduced(r: f64) -> f64 {
     let z = r * r;
-    let p = -1.0 / 355_687_428_096_000.0; // -1/17!
-    let p = p * z + 1.0 / 1_307_674_368_000.0; // 1/15!
-    let p = p * z - 1.0 / 6_227_020_800.0; // -1/13!
-    let p = p * z + 1.0 / 39_916_800.0; // 1/11!
-    let p = p * z - 1.0 / 362_880.0; // -1/9!
-    let p = p * z + 1.0 / 5_040.0; // 1/7!
-    let p = p * z - 1.0 / 120.0; // -1/5!
-    let p = p * z + 1.0 / 6.0; // 1/3!
-    r - r * z * p
+    r - r * z * horner(z, &SIN_TAYLOR)
 }
 
-/// `cos r` for `|r| <= pi/4`: `1 - r^2/2 + r^4 (1/4! - r^2 (1/6! - ...))` to degree 16.
+/// `cos r` for `|r| <= pi/4`, to degree 16: `1 - z/2 + z^2 p`, with the large terms added last.
 #[inline(always)]
 fn cos_reduced(r: f64) -> f64 {
     let z = r * r;
-    let p = 1.0 / 20_922_789_888_000.0; // 1/16!
-    let p = p * z - 1.0 / 87_178_291_200.0; // -1/14!
-    let p = p * z + 1.0 / 479_001_600.0; // 1/12!
-    let p = p * z - 1.0 / 3_628_800.0; // -1/10!
-    let p = p * z + 1.0 / 40_320.0; // 1/8!
-    let p = p * z - 1.0 / 720.0; // -1/6!
-    let p = p * z + 1.0 / 24.0; // 1/4!
-                                // 1 - z/2 + z^2 p, with the large terms added last.
     let half = 0.5 * z;
     let w = 1.0 - half;
-    w + (((1.0 - w) - half) + z * z * p)
+    w + (((1.0 - w) - half) + z * z * horner(z, &COS_TAYLOR))
 }
 
 /// `(sin x, cos x)`, within about one ulp, branch-free for `|x| < REDUCED_EXACTLY_BELOW` (the
