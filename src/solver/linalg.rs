@@ -89,6 +89,14 @@ pub fn norm(a: &[f64]) -> f64 {
 /// `y += alpha * x` over the common length.
 #[inline]
 pub fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    let len = x.len().min(y.len());
+    let (x, y) = (&x[..len], &mut y[..len]);
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 (checked just above); the slices have equal lengths.
+        unsafe { avx2::axpy(alpha, x, y) };
+        return;
+    }
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += alpha * xi;
     }
@@ -247,6 +255,61 @@ fn axpy4(a: [f64; 4], x0: &[f64], x1: &[f64], x2: &[f64], x3: &[f64], y: &mut [f
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
+
+    /// `y += alpha * x`, four lanes at a time with a separate multiply and add, so its bits are those
+    /// of the portable loop. The compiler vectorises that loop sixteen wide, which leaves the solver's
+    /// usual lengths (a level's 12 rows, 54 dofs) mostly or wholly to its scalar remainder.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2; `x` and `y` must have the same length.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+        let n = x.len();
+        let body = n / 4 * 4;
+        let (px, py) = (x.as_ptr(), y.as_mut_ptr());
+        let va = _mm256_set1_pd(alpha);
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 4 <= body <= n for both slices.
+            unsafe {
+                let sum = _mm256_add_pd(_mm256_loadu_pd(py.add(j)), _mm256_mul_pd(va, _mm256_loadu_pd(px.add(j))));
+                _mm256_storeu_pd(py.add(j), sum);
+            }
+            j += 4;
+        }
+        for k in body..n {
+            y[k] += alpha * x[k];
+        }
+    }
+
+    /// The plane rotation of [`super::rotate_rows`], four lanes at a time, with separate multiplies
+    /// and adds (no fused multiply-add), so its bits are those of the portable loop.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2; `x` and `y` must have the same length.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn rotate(x: &mut [f64], y: &mut [f64], c: f64, s: f64) {
+        let n = x.len();
+        let body = n / 4 * 4;
+        let (px, py) = (x.as_mut_ptr(), y.as_mut_ptr());
+        let (vc, vs) = (_mm256_set1_pd(c), _mm256_set1_pd(s));
+        let mut j = 0;
+        while j < body {
+            // SAFETY: j + 4 <= body <= n for both slices.
+            unsafe {
+                let u = _mm256_loadu_pd(px.add(j));
+                let v = _mm256_loadu_pd(py.add(j));
+                _mm256_storeu_pd(px.add(j), _mm256_sub_pd(_mm256_mul_pd(vc, u), _mm256_mul_pd(vs, v)));
+                _mm256_storeu_pd(py.add(j), _mm256_add_pd(_mm256_mul_pd(vs, u), _mm256_mul_pd(vc, v)));
+            }
+            j += 4;
+        }
+        for k in body..n {
+            let (u, v) = (x[k], y[k]);
+            x[k] = c * u - s * v;
+            y[k] = s * u + c * v;
+        }
+    }
 
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -670,10 +733,29 @@ pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, val
     if m > QL_MAX {
         return jacobi_eigen(a, m, vectors, values);
     }
+    // The subdiagonal's scratch: a small array for the usual level sizes, so that the common call
+    // does not clear 4 KiB of stack (that memset was a tenth of a 12 x 12 decomposition).
+    if m <= QL_SMALL {
+        let mut e_store = [0.0f64; QL_SMALL];
+        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m])
+    } else {
+        let mut e_store = [0.0f64; QL_MAX];
+        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m])
+    }
+}
+
+/// Levels up to this many rows take [`symmetric_eigen`]'s small scratch.
+const QL_SMALL: usize = 32;
+
+fn symmetric_eigen_ql(
+    a: &mut [f64],
+    m: usize,
+    vectors: Option<&mut [f64]>,
+    values: &mut [f64],
+    e: &mut [f64],
+) -> usize {
     let a = &mut a[..m * m];
     let d = &mut values[..m];
-    let mut e_store = [0.0f64; QL_MAX];
-    let e = &mut e_store[..m];
     if m == 0 {
         return 0;
     }
@@ -1006,6 +1088,12 @@ fn rotate_rows(a: &mut [f64], m: usize, p: usize, q: usize, c: f64, s: f64) {
     let (head, tail) = a.split_at_mut(q * m);
     let row_p = &mut head[p * m..(p + 1) * m];
     let row_q = &mut tail[..m];
+    #[cfg(target_arch = "x86_64")]
+    if fast_simd() {
+        // SAFETY: the CPU has AVX2 (checked just above); both rows have m entries.
+        unsafe { avx2::rotate(row_p, row_q, c, s) };
+        return;
+    }
     for (x, y) in row_p.iter_mut().zip(row_q.iter_mut()) {
         let (u, v) = (*x, *y);
         *x = c * u - s * v;
@@ -1016,6 +1104,37 @@ fn rotate_rows(a: &mut [f64], m: usize, p: usize, q: usize, c: f64, s: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 `axpy` and plane rotation use separate multiplies and adds, so they must give the
+    /// portable loops' bits exactly, at every length (vector body and scalar tail).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn simd_axpy_and_rotation_keep_the_portable_bits() {
+        if !fast_simd() {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        let value = |i: usize, salt: f64| ((i as f64 + salt) * 0.731).sin() * 10f64.powi((i % 7) as i32 - 3);
+        for len in 0..23 {
+            let x: Vec<f64> = (0..len).map(|i| value(i, 0.3)).collect();
+            let y: Vec<f64> = (0..len).map(|i| value(i, 1.7)).collect();
+            let alpha = -0.372_913_5;
+            let mut fast = y.clone();
+            // SAFETY: AVX2 checked above; equal lengths.
+            unsafe { avx2::axpy(alpha, &x, &mut fast) };
+            let portable: Vec<f64> = y.iter().zip(&x).map(|(y, x)| y + alpha * x).collect();
+            assert!(fast.iter().zip(&portable).all(|(a, b)| a.to_bits() == b.to_bits()), "axpy, length {len}");
+
+            let (c, s) = (0.8f64.cos(), 0.8f64.sin());
+            let (mut p, mut q) = (x.clone(), y.clone());
+            // SAFETY: as above.
+            unsafe { avx2::rotate(&mut p, &mut q, c, s) };
+            for k in 0..len {
+                assert_eq!(p[k].to_bits(), (c * x[k] - s * y[k]).to_bits(), "rotation, length {len}, entry {k}");
+                assert_eq!(q[k].to_bits(), (s * x[k] + c * y[k]).to_bits(), "rotation, length {len}, entry {k}");
+            }
+        }
+    }
 
     #[test]
     fn all_finite_finds_any_non_finite_entry() {
