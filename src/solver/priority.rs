@@ -388,15 +388,19 @@ struct Release {
     /// holds any), and whether a level was solved on a path that cannot (then all are released).
     predicting: bool,
     failed: bool,
-    /// A level's motion `J_i d` along a held dof's direction (`m`).
+    /// A level's motion `J_i d` along a held dof's direction, and the coefficients of its
+    /// compensation along an eigen-path level's directions (`m` each).
     motion: Vec<f64>,
+    coefficients: Vec<f64>,
     /// Per held dof: whether its `d` is still `e_j` (no level has compensated it yet).
     pristine: Vec<bool>,
     /// Per held dof (`held.len() x rows`): every level's motion `J_i d` that the free dofs
     /// could not compensate (with `d` after that level's compensation).
     uncompensated: Vec<f64>,
-    /// Linearised residual `dx - J dq` of every row after the first pass (`rows`).
+    /// Linearised residual `dx - J dq` of every row after the first pass (`rows`), formed level by
+    /// level on demand (`residual_formed`, one flag per level).
     residual: Vec<f64>,
+    residual_formed: Vec<bool>,
     /// Rows and levels of the stack in the current step.
     rows: usize,
     levels: usize,
@@ -569,6 +573,7 @@ impl PrioritySolver {
         grow(&mut self.solution, max_rows, 0.0);
         grow(&mut self.gs_coefficients, max_rows, 0.0);
         grow(&mut self.release.motion, max_rows, 0.0);
+        grow(&mut self.release.coefficients, max_rows, 0.0);
         if max_rows > n {
             grow(&mut self.normal, n * n, 0.0);
             grow(&mut self.normal_vectors, n * n, 0.0);
@@ -902,19 +907,23 @@ impl PrioritySolver {
                     uncompensated.fill(0.0);
                 }
                 LevelSolve::Eigen { threshold, noise } => {
+                    // d -= sum over the projector's directions of w_k (u_k . c) / sigma_k^2: the
+                    // coefficients first, then one blocked pass over the directions (four per pass
+                    // over d, instead of one axpy of length n per direction).
                     let directions = &self.directions[..m * n];
                     let vectors = &self.eigenvectors[..m * m];
+                    let coefficients = &mut self.release.coefficients[..m];
                     uncompensated.fill(0.0);
-                    for ((w, u), &sigma) in
-                        directions.chunks_exact(n).zip(vectors.chunks_exact(m)).zip(&self.sigma[..m])
-                    {
+                    for ((u, &sigma), a) in vectors.chunks_exact(m).zip(&self.sigma[..m]).zip(coefficients.iter_mut()) {
                         let along = linalg::dot(u, c);
                         if sigma >= threshold && sigma > noise {
-                            linalg::axpy(-along / (sigma * sigma), w, d);
+                            *a = -along / (sigma * sigma);
                         } else {
+                            *a = 0.0;
                             linalg::axpy(along, u, uncompensated);
                         }
                     }
+                    linalg::mat_t_vec_add(directions, n, coefficients, d);
                 }
                 LevelSolve::Normal => unreachable!("handled above"),
             }
@@ -935,10 +944,11 @@ impl PrioritySolver {
         let n = stack.n();
         let rows = self.release.rows;
         let residual = &mut self.release.residual[..rows];
-        linalg::mat_vec(&stack.jacobian()[..rows * n], n, &self.dq[..n], residual);
-        for (r, e) in residual.iter_mut().zip(&stack.error()[..rows]) {
-            *r = e - *r;
-        }
+        // A level's residual `dx - J dq` is formed the first time some held dof's uncompensated
+        // motion on it is significant; often that is no level, and then no residual is formed.
+        let formed = &mut self.release.residual_formed;
+        formed.clear();
+        formed.resize(stack.levels().len(), false);
         let levels = self.release.levels;
         let mut released = 0;
         for (k, &j) in self.release.held.iter().enumerate() {
@@ -949,9 +959,23 @@ impl PrioritySolver {
             for (index, level) in stack.levels().iter().enumerate() {
                 let range = level.first_row..level.first_row + level.row_count;
                 let u = &uncompensated[range.clone()];
-                let rate = linalg::dot(&residual[range], u);
                 let motion = linalg::norm(u);
-                if motion > UNCOMPENSATED_SIGNIFICANT && rate.abs() > MULTIPLIER_SIGNIFICANT * motion {
+                let significant = motion > UNCOMPENSATED_SIGNIFICANT;
+                if significant && !formed[index] {
+                    let level_residual = &mut residual[range.clone()];
+                    linalg::mat_vec(
+                        &stack.jacobian()[range.start * n..range.end * n],
+                        n,
+                        &self.dq[..n],
+                        level_residual,
+                    );
+                    for (r, e) in level_residual.iter_mut().zip(&stack.error()[range.clone()]) {
+                        *r = e - *r;
+                    }
+                    formed[index] = true;
+                }
+                let rate = if significant { linalg::dot(&residual[range], u) } else { 0.0 };
+                if significant && rate.abs() > MULTIPLIER_SIGNIFICANT * motion {
                     improves = Some(rate * inward_sign > 0.0);
                     // The level gains a direction it could not move in: its least-squares step
                     // along `d` is `(r_k . u) / |u|^2`.
