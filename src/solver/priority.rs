@@ -834,7 +834,11 @@ impl PrioritySolver {
         let factor = &mut self.factor[..m * m];
         // G - tau^2 I positive definite: every singular value is above tau (then G + lambda^2 I is
         // positive definite too).
-        let cholesky_path = linalg::cholesky(gram, m, -(tau * tau), factor);
+        // A row shorter than tau already puts a singular value below it (sigma_min^2 <= G_ii): such a
+        // level, typically one that asks for more than the freedom left to it, skips the
+        // factorisation that could only fail (at or before that row's pivot).
+        let short_row = (0..m).any(|i| gram[i * m + i] <= tau * tau);
+        let cholesky_path = !short_row && linalg::cholesky(gram, m, -(tau * tau), factor);
         if cholesky_path {
             self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]].copy_from_slice(gram);
             (self.solve_level_cholesky(m, n, constant_lambda_squared), f64::NAN, LevelSolve::Cholesky)
