@@ -183,10 +183,9 @@ pub struct Solver {
     /// True while `fk` holds the forward kinematics of the posture being solved (set by
     /// `linearize_all`, cleared whenever the posture changes), so the final residuals can reuse it.
     fk_current: bool,
-    /// What `fk` was last computed for: the skeleton's [`Skeleton::id`] and the joint values. A frame
-    /// that starts where the last one ended (the warm start) reuses it instead of recomputing.
-    fk_skeleton: Option<u64>,
-    fk_q: Vec<f64>,
+    /// What `fk` was last computed for. A frame that starts where the last one ended (the warm start)
+    /// reuses it instead of recomputing.
+    fk_key: FkKey,
     /// Whether the last frame was already met at its warm start (no step), which predicts the next
     /// one: see the first linearisation in [`Solver::solve_into`]. It changes what is computed
     /// first, never the result.
@@ -196,6 +195,28 @@ pub struct Solver {
 /// `FkBuffer` with a `Default` for the solver's derive.
 #[derive(Debug, Clone, Default)]
 struct FkBuffer0(Option<FkBuffer>);
+
+/// The inputs a forward kinematics was computed from: the skeleton's [`Skeleton::id`] and the bits of
+/// the joint values.
+#[derive(Debug, Clone, Default)]
+struct FkKey {
+    skeleton: Option<u64>,
+    q: Vec<f64>,
+}
+
+impl FkKey {
+    fn record(&mut self, skeleton: &Skeleton, q: &[f64]) {
+        self.skeleton = Some(skeleton.id());
+        self.q.clear();
+        self.q.extend_from_slice(q);
+    }
+
+    fn holds(&self, skeleton: &Skeleton, q: &[f64]) -> bool {
+        self.skeleton == Some(skeleton.id())
+            && self.q.len() == q.len()
+            && self.q.iter().zip(q).all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
 
 impl Solver {
     pub fn new() -> Self {
@@ -223,7 +244,7 @@ impl Solver {
             .is_none_or(|fk| fk.dof_axis_world.len() != n || fk.world_from_joint.len() != skeleton.joint_count())
         {
             self.fk.0 = Some(FkBuffer::new(skeleton));
-            self.fk_skeleton = None;
+            self.fk_key.skeleton = None;
             self.order_revision = None;
         }
         if self.order_revision == Some((tasks.revision(), n)) {
@@ -290,9 +311,7 @@ impl Solver {
         }
         self.prepare(skeleton, tasks);
         // The forward kinematics the last frame ended with hold while the posture is unchanged.
-        self.fk_current = self.fk_skeleton == Some(skeleton.id())
-            && self.fk_q.len() == posture.q.len()
-            && self.fk_q.iter().zip(&posture.q).all(|(a, b)| a.to_bits() == b.to_bits());
+        self.fk_current = self.fk_key.holds(skeleton, &posture.q);
         let step_params = match params.mode {
             SolverMode::Prioritized => params.step,
             SolverMode::Baseline => StepParams { damping: Damping::Constant(params.baseline_damping), ..params.step },
@@ -521,9 +540,7 @@ impl Solver {
         if !self.fk_current {
             forward_kinematics(skeleton, posture, fk);
             self.fk_current = true;
-            self.fk_skeleton = Some(skeleton.id());
-            self.fk_q.clear();
-            self.fk_q.extend_from_slice(&posture.q);
+            self.fk_key.record(skeleton, &posture.q);
         }
         if jacobians {
             self.stack.reset(n);
@@ -614,9 +631,7 @@ impl Solver {
         let Some(fk) = self.fk.0.as_mut() else { return };
         if !fk_current {
             forward_kinematics(skeleton, posture, fk);
-            self.fk_skeleton = Some(skeleton.id());
-            self.fk_q.clear();
-            self.fk_q.extend_from_slice(&posture.q);
+            self.fk_key.record(skeleton, &posture.q);
         }
         self.fk_current = true;
         report.tasks.clear();
