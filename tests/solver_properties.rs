@@ -782,7 +782,7 @@ fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
 fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
     let mut rng = Rng(61);
     let params = StepParams::default();
-    let (mut one_pass_with_held, mut released_total) = (0, 0);
+    let (mut one_pass_with_held, mut released_total, mut released_in_null_space) = (0, 0, 0);
     for case_index in 0..150 {
         let case = random_case(&mut rng);
         let n = case.n;
@@ -818,6 +818,11 @@ fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
         if step.info.passes == 1 && on_limit.iter().zip(&free).any(|(&on, &f)| on && !f) {
             one_pass_with_held += 1;
         }
+        if step.info.released_in_null_space > 0 {
+            assert!(joints.posture.is_some(), "case {case_index}: released into the null space without a posture term");
+            assert_eq!(step.info.passes, 1, "case {case_index}: a null-space release took another pass");
+            released_in_null_space += step.info.released_in_null_space;
+        }
         let expected = oracle(&case, case.levels.len(), &free, &fixed, joints.posture.as_deref(), &params);
         let scale = expected.dq.norm().max(1e-3);
         let difference = distance(&step.dq, expected.dq.as_slice());
@@ -825,6 +830,7 @@ fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
     }
     assert!(one_pass_with_held > 20, "held dofs rarely saved a pass ({one_pass_with_held} steps)");
     assert!(released_total > 20, "held dofs were rarely released ({released_total})");
+    assert!(released_in_null_space > 5, "no level-free release took the one-pass path ({released_in_null_space})");
 
     // One dof on its upper limit, and a joint target on it: inward (below the limit) it is released
     // and reaches the target; outward it stays on the limit after a single pass.

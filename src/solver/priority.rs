@@ -75,9 +75,18 @@
 //!   and 23 frames in 3000 ended capped a millimetre or so beyond a level-4 tolerance, against 12
 //!   with an all-free start. Letting the prediction alone decide there brought the chattering back.
 //!
+//! When every dof the test releases is one that no level feels (the free dofs compensate its
+//! motion on every level, so only the posture term asked for it) and the first pass clamped
+//! nothing, the release needs no second pass: the hierarchy with those dofs free has the same
+//! optima plus their compensated directions, so its answer is the first pass's step plus the
+//! posture term's least-squares motion along those directions (see
+//! `PrioritySolver::release_into_null_space`; exact without damping). On the clarinet-shaped
+//! benchmark such releases were 15 % of all steps, each a whole extra pass. When that motion would
+//! take a dof past a limit, the loop solves the hierarchy again with the released dofs free.
+//!
 //! After the first pass the loop only adds clamps, so it ends within `n + 2` passes (`n + 1` when no
-//! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). The final pass is an exact
-//! solve of the hierarchy with its clamped set, like every pass.
+//! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). Every later pass is an exact
+//! solve of the hierarchy with its clamped set.
 
 use super::linalg;
 use super::stack::TaskStack;
@@ -203,6 +212,9 @@ pub struct StepInfo {
     pub passes: usize,
     /// Degrees of freedom on a limit in the final pass: held there from the start or clamped.
     pub clamped: usize,
+    /// Held dofs released into the posture term's null space without another pass (no level felt
+    /// them; see the module docs, "Joint limits").
+    pub released_in_null_space: usize,
     /// False when the input (or the computed step) was not finite; the step is then zero and
     /// `q_out = q`, so the caller keeps its last posture.
     pub finite: bool,
@@ -401,6 +413,17 @@ struct Release {
     /// level on demand (`residual_formed`, one flag per level).
     residual: Vec<f64>,
     residual_formed: Vec<bool>,
+    /// Indices (into `held`) of the dofs the release test released, and whether no level feels any
+    /// of them (then their release is the posture term's alone, and
+    /// `PrioritySolver::release_into_null_space` can solve it without another pass).
+    released: Vec<usize>,
+    unfelt_only: bool,
+    /// Scratch of that release: the normal matrix of the released dofs' directions and its factor
+    /// (`released^2` each), its right side (`released`), and the candidate step (`n`).
+    normal: Vec<f64>,
+    factor: Vec<f64>,
+    right_side: Vec<f64>,
+    candidate: Vec<f64>,
     /// Rows and levels of the stack in the current step.
     rows: usize,
     levels: usize,
@@ -430,6 +453,12 @@ impl Release {
         }
         self.posture_share[..held].fill(0.0);
         self.pristine[..held].fill(true);
+        self.released.clear();
+        self.released.reserve(held);
+        grow(&mut self.normal, held * held, 0.0);
+        grow(&mut self.factor, held * held, 0.0);
+        grow(&mut self.right_side, held, 0.0);
+        grow(&mut self.candidate, n, 0.0);
     }
 }
 
@@ -653,6 +682,7 @@ impl PrioritySolver {
             }
         }
         let mut passes = 0;
+        let mut released_in_null_space = 0;
         loop {
             passes += 1;
             self.release.begin_pass(passes == 1, stack);
@@ -661,6 +691,14 @@ impl PrioritySolver {
                 return self.reject(q, dq_out, q_out);
             }
             let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
+            if released > 0 && self.release.unfelt_only {
+                if let Some(target) = posture_dq {
+                    if self.release_into_null_space(q, lo, hi, movable, target) {
+                        released_in_null_space = released;
+                        break;
+                    }
+                }
+            }
             let mut violations = 0;
             for j in 0..n {
                 if !self.free[j] {
@@ -698,7 +736,7 @@ impl PrioritySolver {
                 q_out[j] = q[j];
             }
         }
-        StepInfo { passes, clamped: clamped_count, finite: true }
+        StepInfo { passes, clamped: clamped_count, released_in_null_space, finite: true }
     }
 
     /// The answer to non-finite input or output: no motion.
@@ -706,7 +744,7 @@ impl PrioritySolver {
         self.solved_levels = 0;
         dq_out.fill(0.0);
         q_out.copy_from_slice(q);
-        StepInfo { passes: 0, clamped: 0, finite: false }
+        StepInfo { passes: 0, clamped: 0, released_in_null_space: 0, finite: false }
     }
 
     /// One solve of the whole hierarchy with the current clamped set; leaves the step in `self.dq`.
@@ -955,16 +993,20 @@ impl PrioritySolver {
         formed.resize(stack.levels().len(), false);
         let levels = self.release.levels;
         let mut released = 0;
+        self.release.released.clear();
+        self.release.unfelt_only = !self.release.failed;
         for (k, &j) in self.release.held.iter().enumerate() {
             let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
             let mut predicted = 0.0;
             let mut improves = None;
+            let mut felt = false;
             let uncompensated = &self.release.uncompensated[k * rows..(k + 1) * rows];
             for (index, level) in stack.levels().iter().enumerate() {
                 let range = level.first_row..level.first_row + level.row_count;
                 let u = &uncompensated[range.clone()];
                 let motion = linalg::norm(u);
                 let significant = motion > UNCOMPENSATED_SIGNIFICANT;
+                felt |= significant;
                 if significant && !formed[index] {
                     let level_residual = &mut residual[range.clone()];
                     linalg::mat_vec(
@@ -1003,9 +1045,73 @@ impl PrioritySolver {
             if release || !predicted.is_finite() {
                 self.clamped[j] = false;
                 released += 1;
+                self.release.released.push(k);
+                self.release.unfelt_only &= !felt && predicted.is_finite();
             }
         }
         released
+    }
+
+    /// After a first pass whose release test released only dofs that no level feels (the posture
+    /// term alone asked for them): adds their motion to the step without another pass, when that
+    /// keeps every dof inside its limits; returns whether it did (else the step is unchanged and the
+    /// loop solves the hierarchy again with them free).
+    ///
+    /// A released dof `j` that no level feels has a direction `d` (`d_j = 1`, the rest the free
+    /// dofs' compensation, which lies in the row space of the levels solved) with `J_i d` below
+    /// [`UNCOMPENSATED_SIGNIFICANT`] on every level. Then the lexicographic optima with `j` free are
+    /// those with it held plus any multiple of `d`, and `d` is orthogonal to the null space `N` the
+    /// posture term used (`N` has no `j` component and is orthogonal to the row spaces). The
+    /// hierarchy's answer, the optimum nearest to the posture target, is therefore this pass's step
+    /// plus `d alpha` with `alpha = d . (target - dq) / |d|^2`, and with several such dofs
+    /// `D^T alpha` with `(D D^T) alpha = D (target - dq)` (`D D^T = I + Y Y^T` with `Y` their
+    /// compensations, positive definite). This is exact without damping; where a level damps
+    /// directions that the dof's column touches, the full pass would spread that level's damped
+    /// solution over `j` too, and this answer keeps it on the free dofs (both keep every priority).
+    fn release_into_null_space(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool], target: &[f64]) -> bool {
+        let n = self.n;
+        let release = &mut self.release;
+        let count = release.released.len();
+        let dq = &self.dq[..n];
+        let normal = &mut release.normal[..count * count];
+        let right_side = &mut release.right_side[..count];
+        for (a, &ka) in release.released.iter().enumerate() {
+            let da = &release.direction[ka * n..(ka + 1) * n];
+            right_side[a] = linalg::dot(da, target) - linalg::dot(da, dq);
+            for (b, &kb) in release.released[..=a].iter().enumerate() {
+                let value = linalg::dot(da, &release.direction[kb * n..(kb + 1) * n]);
+                normal[a * count + b] = value;
+                normal[b * count + a] = value;
+            }
+        }
+        let factor = &mut release.factor[..count * count];
+        if !linalg::cholesky(normal, count, 0.0, factor) {
+            return false;
+        }
+        linalg::cholesky_solve(factor, count, right_side);
+        let candidate = &mut release.candidate[..n];
+        candidate.copy_from_slice(dq);
+        for (&k, &alpha) in release.released.iter().zip(right_side.iter()) {
+            let j = release.held[k];
+            let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
+            // Outward (or NaN): the full pass, with every released dof free, decides instead.
+            let inward = alpha * inward_sign > 0.0;
+            if !inward {
+                return false;
+            }
+            linalg::axpy(alpha, &release.direction[k * n..(k + 1) * n], candidate);
+        }
+        for j in 0..n {
+            if movable[j] && !self.clamped[j] {
+                let value = q[j] + candidate[j];
+                // As in the clamping loop, a NaN limit never binds.
+                if value < lo[j] || value > hi[j] {
+                    return false;
+                }
+            }
+        }
+        self.dq[..n].copy_from_slice(candidate);
+        true
     }
 
     /// The level's solution and basis when every singular value is above the damping region and the
