@@ -699,14 +699,16 @@ fn algorithmic_singularity_keeps_step_bounded() {
 /// Joint limits: after the clamping loop every `q_out` is inside `[lo, hi]` with no tolerance,
 /// clamped dofs sit exactly on a limit with `dq = limit - q`, the loop takes at most n + 1 passes,
 /// and the result is the oracle's prioritized step with the clamped dofs removed and their motion
-/// subtracted (relative 1e-9). With finite limits that do not bind, the result is bit-identical to
-/// the step with infinite limits (same code path).
+/// subtracted (relative 1e-9), also when the loop stopped a clamped dof by a motion in the null space
+/// of every level instead of another pass (which must happen in some cases). With finite limits that
+/// do not bind, the result is bit-identical to the step with infinite limits (same code path).
 #[test]
 fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
     let mut rng = Rng(6);
     let params = StepParams::default();
     let mut total_clamped = 0;
     let mut most_passes = 0;
+    let mut clamped_in_null_space = 0;
     for case_index in 0..150 {
         let mut case = random_case(&mut rng);
         for level in &mut case.levels {
@@ -760,6 +762,7 @@ fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
         assert!(at_limit >= limited.info.clamped, "case {case_index}: clamped dofs not on a limit");
         total_clamped += limited.info.clamped;
         most_passes = most_passes.max(limited.info.passes);
+        clamped_in_null_space += limited.info.clamped_in_null_space;
         let expected = oracle(&case, case.levels.len(), &free, &fixed, None, &params);
         let scale = expected.dq.norm().max(1e-3);
         assert!(
@@ -770,6 +773,7 @@ fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
     }
     assert!(total_clamped > 100, "limits rarely bound ({total_clamped}): the test is too weak");
     assert!(most_passes >= 3, "the clamping loop never needed a third pass");
+    assert!(clamped_in_null_space > 10, "clamps were rarely solved in the null space ({clamped_in_null_space})");
 }
 
 /// A dof resting exactly on a limit starts the step held there. Over random cases with a third of
