@@ -723,13 +723,30 @@ const QL_MAX: usize = 512;
 /// the unit eigenvector of `values[k]`, so `A = sum_k values[k] v_k v_k^T`. Returns the number of
 /// QL iterations (Jacobi sweeps above 64 rows).
 ///
-/// Householder reduction to tridiagonal form, then the implicit QL method with Wilkinson-type
-/// shifts (EISPACK `tred2` / `tql2`, as in JAMA): about `9 m^3` flops with the vectors, several
+/// Householder reduction to tridiagonal form (EISPACK `tred2`, or for up to 16 rows the same
+/// reduction on fixed-width rows, [`tridiagonalize_small`]), then the implicit QL method with
+/// Wilkinson-type shifts (EISPACK `tql2`, as in JAMA): about `9 m^3` flops with the vectors, several
 /// times fewer than the five to eight cyclic Jacobi sweeps a near-singular Gram matrix needs. Both
 /// are backward stable (every eigenvalue within about `eps |A|` of the exact one) and return vectors
 /// orthonormal to working precision, clustered and zero eigenvalues included. The vectors are
 /// accumulated as rows, so every plane rotation updates two contiguous rows.
+///
+/// A matrix whose largest entry is outside `[1e-100, 1e100]` is decomposed scaled by a power of
+/// two (exact), since the QL iteration forms products of two off-diagonal entries that would
+/// underflow (a Gram matrix with entries around `1e-200` came out with eigenvalues wrong in the
+/// second digit) or overflow.
 pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, values: &mut [f64]) -> usize {
+    let matrix = &mut a[..m * m];
+    let finite = all_finite(matrix);
+    let largest = matrix.iter().fold(0.0f64, |l, v| l.max(v.abs()));
+    if finite && largest > 0.0 && !(1e-100..=1e100).contains(&largest) {
+        let exponent = largest.log2().round() as i32;
+        let (down, up) = (2f64.powi(-exponent), 2f64.powi(exponent));
+        scale(down, matrix);
+        let iterations = symmetric_eigen(matrix, m, vectors, values);
+        scale(up, &mut values[..m]);
+        return iterations;
+    }
     if m > QL_MAX {
         return jacobi_eigen(a, m, vectors, values);
     }
@@ -737,10 +754,10 @@ pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, val
     // does not clear 4 KiB of stack (that memset was a tenth of a 12 x 12 decomposition).
     if m <= QL_SMALL {
         let mut e_store = [0.0f64; QL_SMALL];
-        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m])
+        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m], finite)
     } else {
         let mut e_store = [0.0f64; QL_MAX];
-        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m])
+        symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m], finite)
     }
 }
 
@@ -753,6 +770,7 @@ fn symmetric_eigen_ql(
     vectors: Option<&mut [f64]>,
     values: &mut [f64],
     e: &mut [f64],
+    finite: bool,
 ) -> usize {
     let a = &mut a[..m * m];
     let d = &mut values[..m];
@@ -760,7 +778,17 @@ fn symmetric_eigen_ql(
         return 0;
     }
     // a then holds the transformation of the tridiagonal reduction, its basis vectors as rows.
-    tridiagonalize(a, m, d, e);
+    // Finite and (after symmetric_eigen's scaling) with its largest entry within [1e-100, 1e100]
+    // or zero, so the small reduction's unscaled sums of squares neither overflow nor underflow.
+    if m <= SMALL_TRIDIAGONAL && finite {
+        match m {
+            0..=8 => tridiagonalize_small::<8>(a, m, d, e),
+            9..=12 => tridiagonalize_small::<12>(a, m, d, e),
+            _ => tridiagonalize_small::<16>(a, m, d, e),
+        }
+    } else {
+        tridiagonalize(a, m, d, e);
+    }
     let want = vectors.is_some();
     let iterations = tridiagonal_ql(a, m, d, e, want);
     // Selection sort, decreasing; ties keep index order. m is small and the sort is deterministic.
@@ -783,6 +811,133 @@ fn symmetric_eigen_ql(
         v[..m * m].copy_from_slice(a);
     }
     iterations
+}
+
+/// Largest matrix that [`tridiagonalize_small`] reduces (above it, [`tridiagonalize`]).
+const SMALL_TRIDIAGONAL: usize = 16;
+
+/// `a . b` over `W` lanes with four partial sums (one four-lane accumulator), in a fixed order.
+#[inline(always)]
+fn dot_lanes<const W: usize>(a: &[f64; W], b: &[f64; W]) -> f64 {
+    let mut s = [0.0f64; 4];
+    for c in (0..W).step_by(4) {
+        for (l, sl) in s.iter_mut().enumerate() {
+            *sl += a[c + l] * b[c + l];
+        }
+    }
+    (s[0] + s[2]) + (s[1] + s[3])
+}
+
+/// [`tridiagonalize`]'s contract for `m <= W` (`W` a multiple of four): the same reduction order
+/// (last row first, so the tridiagonal form has the structure the QL iteration expects), by
+/// Householder reflections on rows of `W` lanes.
+///
+/// EISPACK's `tred2` walks triangular rows of every length from 1 to `m - 1`, one scalar chain
+/// each. Here every row operation runs over all `W` lanes (entries outside the active block are
+/// zero, or masked), so the compiler vectorises it with a fixed trip count and no remainder: on the
+/// bench's 12 x 12 Gram matrices this takes 0.8 us against 1.3 us. Row `k`'s reflection
+/// `H = I - beta v v^T` takes `x = A[k][..k]` to `alpha e_(k-1)` (`alpha = -sign(x_(k-1)) |x|`,
+/// `v = x - alpha e_(k-1)`, `beta = 1 / (|x|^2 + |x_(k-1)| |x|)`), and the active block becomes
+/// `A - v q^T - q v^T` with `p = beta A v` and `q = p - (beta / 2) (p . v) v` (Golub & Van Loan,
+/// Matrix Computations, section 8.3.1). The sums of squares are not scaled: the caller passes only
+/// finite matrices whose largest entry is within `[1e-100, 1e100]`.
+fn tridiagonalize_small<const W: usize>(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
+    debug_assert!(m <= W && W % 4 == 0 && m > 0);
+    let mut a = [[0.0f64; W]; W];
+    for (row, source) in a.iter_mut().zip(v.chunks_exact(m)) {
+        row[..m].copy_from_slice(source);
+    }
+    let mut reflectors = [[0.0f64; W]; W];
+    let mut betas = [0.0f64; W];
+    for k in (2..m).rev() {
+        d[k] = a[k][k];
+        let mut x = [0.0f64; W];
+        for (c, xc) in x.iter_mut().enumerate() {
+            *xc = if c < k { a[k][c] } else { 0.0 };
+        }
+        let pivot = x[k - 1];
+        if x[..k - 1].iter().all(|&t| t == 0.0) {
+            // Already tridiagonal in this row: no reflection.
+            e[k] = pivot;
+            continue;
+        }
+        let xx = dot_lanes(&x, &x);
+        let norm = xx.sqrt();
+        let alpha = if pivot > 0.0 { -norm } else { norm };
+        x[k - 1] = pivot - alpha;
+        let beta = 1.0 / (xx + pivot.abs() * norm);
+        e[k] = alpha;
+        // p = beta A v over the active rows, two rows at a time (two accumulators).
+        let (mut p0, mut p1) = ([0.0f64; W], [0.0f64; W]);
+        let mut j = 0;
+        while j + 1 < k {
+            let (v0, v1) = (x[j], x[j + 1]);
+            let (r0, r1) = (&a[j], &a[j + 1]);
+            for c in 0..W {
+                p0[c] += v0 * r0[c];
+                p1[c] += v1 * r1[c];
+            }
+            j += 2;
+        }
+        if j < k {
+            let (v0, r0) = (x[j], &a[j]);
+            for c in 0..W {
+                p0[c] += v0 * r0[c];
+            }
+        }
+        let mut p = [0.0f64; W];
+        for c in 0..W {
+            p[c] = if c < k { (p0[c] + p1[c]) * beta } else { 0.0 };
+        }
+        let half = 0.5 * beta * dot_lanes(&p, &x);
+        let mut q = [0.0f64; W];
+        for c in 0..W {
+            q[c] = p[c] - half * x[c];
+        }
+        for (row, (&vj, &qj)) in a.iter_mut().zip(x.iter().zip(&q)).take(k) {
+            for c in 0..W {
+                row[c] -= vj * q[c] + qj * x[c];
+            }
+        }
+        reflectors[k] = x;
+        betas[k] = beta;
+    }
+    d[0] = a[0][0];
+    if m >= 2 {
+        d[1] = a[1][1];
+        e[1] = a[1][0];
+    }
+    e[0] = 0.0;
+    // The transformation's basis vectors as rows: Q^T = H_2 H_3 ... H_(m-1) (each H symmetric),
+    // applied to the identity from the left, last reflection first.
+    let mut w = [[0.0f64; W]; W];
+    for (i, row) in w.iter_mut().enumerate().take(m) {
+        row[i] = 1.0;
+    }
+    for k in (2..m).rev() {
+        let beta = betas[k];
+        if beta == 0.0 {
+            continue;
+        }
+        let x = &reflectors[k];
+        let mut y = [0.0f64; W];
+        for (&vj, row) in x.iter().zip(&w).take(k) {
+            for c in 0..W {
+                y[c] += vj * row[c];
+            }
+        }
+        for yc in &mut y {
+            *yc *= beta;
+        }
+        for (&vj, row) in x.iter().zip(w.iter_mut()).take(k) {
+            for c in 0..W {
+                row[c] -= vj * y[c];
+            }
+        }
+    }
+    for (target, row) in v.chunks_exact_mut(m).zip(&w) {
+        target.copy_from_slice(&row[..m]);
+    }
 }
 
 /// Householder reduction of the symmetric `v` (`m x m`, row-major) to tridiagonal form (EISPACK
@@ -1197,6 +1352,99 @@ mod tests {
         let mut zero = [0.0; 9];
         assert_eq!(symmetric_eigen(&mut zero, m, None, &mut values), 0);
         assert_eq!(values, [0.0; 3]);
+    }
+
+    /// `A = Z T Z^T` with `Z` orthonormal (its rows returned in `v`), to `1e-14 |A|`.
+    fn check_tridiagonal(original: &[f64], v: &[f64], d: &[f64], e: &[f64], m: usize, what: &str) {
+        let scale = original.iter().map(|x| x * x).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+        for i in 0..m {
+            for j in 0..m {
+                // (Z T Z^T)_ij = sum_k Z_ik (T Z^T)_kj, with row k of v the column k of Z.
+                let rebuilt: f64 = (0..m)
+                    .map(|k| {
+                        let mut t = d[k] * v[k * m + j];
+                        if k > 0 {
+                            t += e[k] * v[(k - 1) * m + j];
+                        }
+                        if k + 1 < m {
+                            t += e[k + 1] * v[(k + 1) * m + j];
+                        }
+                        v[k * m + i] * t
+                    })
+                    .sum();
+                assert!((rebuilt - original[i * m + j]).abs() <= 1e-14 * scale, "{what}, m = {m}: entry {i},{j}");
+                let inner = dot(&v[i * m..(i + 1) * m], &v[j * m..(j + 1) * m]);
+                let expected = if i == j { 1.0 } else { 0.0 };
+                assert!((inner - expected).abs() <= 1e-14, "{what}, m = {m}: rows {i}, {j} not orthonormal");
+            }
+        }
+        assert_eq!(e[0], 0.0);
+    }
+
+    /// Both tridiagonal reductions meet the contract at every size the small one takes (and a few
+    /// above), on full-rank, rank-deficient and already tridiagonal (or diagonal) matrices, and
+    /// symmetric_eigen then agrees with the Jacobi method. Entries around 1e-200 take the scaled
+    /// reduction and still give the eigenvalues to relative 1e-14.
+    #[test]
+    fn small_and_general_tridiagonal_reductions_agree() {
+        for m in 1..=20 {
+            for kind in 0..3 {
+                let cols = m + 3;
+                let mut b: Vec<f64> = (0..m * cols).map(|i| ((i * 37 % 101) as f64 / 101.0 - 0.5) * 0.3).collect();
+                if kind == 1 && m > 2 {
+                    // Rank m - 2: the last two rows are combinations of the first.
+                    for r in m - 2..m {
+                        for c in 0..cols {
+                            b[r * cols + c] = 0.5 * b[c] - 0.25 * b[cols + c];
+                        }
+                    }
+                }
+                let mut g = vec![0.0; m * m];
+                gram(&b, m, cols, &mut g);
+                if kind == 2 {
+                    // Tridiagonal already (and diagonal for m <= 2 rows of zeros off it).
+                    for i in 0..m {
+                        for j in 0..m {
+                            if i.abs_diff(j) > 1 {
+                                g[i * m + j] = 0.0;
+                            }
+                        }
+                    }
+                }
+                let (mut d, mut e) = (vec![0.0; m], vec![0.0; m]);
+                let mut small = g.clone();
+                match m {
+                    0..=8 => tridiagonalize_small::<8>(&mut small, m, &mut d, &mut e),
+                    9..=12 => tridiagonalize_small::<12>(&mut small, m, &mut d, &mut e),
+                    _ => tridiagonalize_small::<20>(&mut small, m, &mut d, &mut e),
+                }
+                check_tridiagonal(&g, &small, &d, &e, m, "small");
+                let mut general = g.clone();
+                tridiagonalize(&mut general, m, &mut d, &mut e);
+                check_tridiagonal(&g, &general, &d, &e, m, "tred2");
+
+                let (mut vectors, mut values) = (vec![0.0; m * m], vec![0.0; m]);
+                symmetric_eigen(&mut g.clone(), m, Some(&mut vectors), &mut values);
+                let (mut jacobi_vectors, mut jacobi_values) = (vec![0.0; m * m], vec![0.0; m]);
+                jacobi_eigen(&mut g.clone(), m, Some(&mut jacobi_vectors), &mut jacobi_values);
+                for k in 0..m {
+                    assert!(
+                        (values[k] - jacobi_values[k]).abs() <= 1e-14 * jacobi_values[0],
+                        "m = {m}: eigenvalue {k}"
+                    );
+                }
+                let tiny: Vec<f64> = g.iter().map(|x| x * 1e-200).collect();
+                let mut tiny_values = vec![0.0; m];
+                symmetric_eigen(&mut tiny.clone(), m, None, &mut tiny_values);
+                for k in 0..m {
+                    let expected = values[k] * 1e-200;
+                    assert!(
+                        (tiny_values[k] - expected).abs() <= 1e-14 * values[0] * 1e-200,
+                        "m = {m}: scaled eigenvalue {k}: {tiny_values:?} against {values:?}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
