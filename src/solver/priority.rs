@@ -90,6 +90,8 @@
 //! `N` that stops them (see `PrioritySolver::clamp_in_null_space`; exact without damping, and every
 //! level's motion stays that of the pass). That saved a further 8 % of all steps on the benchmark.
 //! A dof that the levels hold more firmly goes to the full pass, whose damping then decides.
+//! Under constant damping (the one-level baseline), which damps every direction, neither shortcut
+//! is taken: every release and clamp costs a pass, as in Baerlocher & Boulic.
 //!
 //! After the first pass the loop only adds clamps, so it ends within `n + 2` passes (`n + 1` when no
 //! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). Every pass is an exact solve
@@ -721,6 +723,13 @@ impl PrioritySolver {
                 self.release.held.push(j);
             }
         }
+        // The null-space shortcuts of the clamping loop give the next pass's answer when the levels
+        // are solved exactly (continuous damping acts only near a singularity); constant damping,
+        // the classical baseline, damps every direction, so it keeps Baerlocher & Boulic's passes.
+        let shortcuts = match params.damping {
+            Damping::Continuous { .. } => true,
+            Damping::Constant(lambda) => lambda == 0.0,
+        };
         let mut passes = 0;
         let mut released_in_null_space = 0;
         let mut clamped_in_null_space = 0;
@@ -732,7 +741,7 @@ impl PrioritySolver {
                 return self.reject(q, dq_out, q_out);
             }
             let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
-            if released > 0 && self.release.unfelt_only {
+            if shortcuts && released > 0 && self.release.unfelt_only {
                 if let Some(target) = posture_dq {
                     if self.release_into_null_space(q, lo, hi, movable, target) {
                         released_in_null_space = released;
@@ -759,7 +768,7 @@ impl PrioritySolver {
                 self.arrival.set.push(j);
                 violations += 1;
             }
-            if violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi) {
+            if shortcuts && violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi) {
                 clamped_in_null_space += self.arrival.set.len();
                 break;
             }
