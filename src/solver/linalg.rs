@@ -667,7 +667,61 @@ pub fn reproject_if_cancelled(
 /// run `m^2 / 2` short dependent dot products. Returns false, with `r` unspecified, when a pivot is not
 /// positive (or not finite): `A + shift I` is then not positive definite, so `shift = -t^2` tests
 /// whether every eigenvalue of `A` exceeds `t^2`.
+///
+/// Up to 16 rows the same arithmetic, in the same order (so the same bits), runs on rows of a
+/// fixed width ([`cholesky_small`]).
 pub fn cholesky(a: &[f64], m: usize, shift: f64, r: &mut [f64]) -> bool {
+    match m {
+        0..=4 => cholesky_small::<4>(a, m, shift, r),
+        5..=8 => cholesky_small::<8>(a, m, shift, r),
+        9..=12 => cholesky_small::<12>(a, m, shift, r),
+        13..=16 => cholesky_small::<16>(a, m, shift, r),
+        _ => cholesky_general(a, m, shift, r),
+    }
+}
+
+/// [`cholesky`] for `m <= W`: the factor's rows as `W`-lane arrays, so every update of the trailing
+/// rows is one fixed-length vector operation instead of an `axpy` call of length 1 to `m - 1` (the
+/// solver factorises every level's shifted Gram matrix each pass, 2 to 12 rows on the bench). Each
+/// entry on or above the diagonal receives the same operations in the same order as in
+/// [`cholesky_general`]; the updates also write below the diagonal, which is zeroed at the end.
+fn cholesky_small<const W: usize>(a: &[f64], m: usize, shift: f64, r: &mut [f64]) -> bool {
+    debug_assert!(m <= W);
+    let mut rows = [[0.0f64; W]; W];
+    for (i, row) in rows.iter_mut().enumerate().take(m) {
+        row[i..m].copy_from_slice(&a[i * m + i..(i + 1) * m]);
+        row[i] += shift;
+    }
+    for k in 0..m {
+        let pivot = rows[k][k];
+        let positive = pivot > 0.0 && pivot.is_finite();
+        if !positive {
+            return false;
+        }
+        let inverse = 1.0 / pivot.sqrt();
+        let mut row_k = [0.0f64; W];
+        for (c, value) in row_k.iter_mut().enumerate() {
+            *value = if c > k { rows[k][c] * inverse } else { 0.0 };
+        }
+        for i in k + 1..m {
+            let factor = row_k[i];
+            let row_i = &mut rows[i];
+            for c in 0..W {
+                row_i[c] -= factor * row_k[c];
+            }
+        }
+        row_k[k] = inverse;
+        rows[k] = row_k;
+    }
+    for (i, (target, row)) in r[..m * m].chunks_exact_mut(m).zip(&rows).enumerate() {
+        target[..i].fill(0.0);
+        target[i..].copy_from_slice(&row[i..m]);
+    }
+    true
+}
+
+/// [`cholesky`] for any size.
+fn cholesky_general(a: &[f64], m: usize, shift: f64, r: &mut [f64]) -> bool {
     let r = &mut r[..m * m];
     for i in 0..m {
         let row = &mut r[i * m..(i + 1) * m];
@@ -1481,6 +1535,34 @@ mod tests {
         let mut values_only = vec![0.0; m];
         symmetric_eigen(&mut original.clone(), m, None, &mut values_only);
         assert_eq!(values_only, d_ql);
+    }
+
+    /// The fixed-width factorisation gives the general one's bits, and fails where it fails.
+    #[test]
+    fn small_cholesky_keeps_the_general_bits() {
+        for m in 1..=16 {
+            let cols = m + 2;
+            let b: Vec<f64> = (0..m * cols).map(|i| ((i * 53 % 97) as f64 / 97.0 - 0.5) * 0.7).collect();
+            let mut g = vec![0.0; m * m];
+            gram(&b, m, cols, &mut g);
+            let trace: f64 = (0..m).map(|i| g[i * m + i]).sum();
+            for shift in [0.0, 1e-3, -1e-4 * trace, -0.2 * trace, -trace] {
+                let (mut small, mut general) = (vec![7.0; m * m], vec![7.0; m * m]);
+                let ok_small = match m {
+                    0..=4 => cholesky_small::<4>(&g, m, shift, &mut small),
+                    5..=8 => cholesky_small::<8>(&g, m, shift, &mut small),
+                    9..=12 => cholesky_small::<12>(&g, m, shift, &mut small),
+                    _ => cholesky_small::<16>(&g, m, shift, &mut small),
+                };
+                let ok_general = cholesky_general(&g, m, shift, &mut general);
+                assert_eq!(ok_small, ok_general, "m = {m}, shift {shift}");
+                if ok_general {
+                    for (x, y) in small.iter().zip(&general) {
+                        assert_eq!(x.to_bits(), y.to_bits(), "m = {m}, shift {shift}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
