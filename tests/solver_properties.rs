@@ -780,13 +780,16 @@ fn joint_limits_hold_exactly_and_nonbinding_limits_change_nothing() {
 /// the dofs on a limit: every step still equals the oracle for its final clamped set (relative
 /// 1e-9) with every dof inside its limits, held dofs that the levels push outward cost no extra pass
 /// (most such steps take one pass, where an all-free start needs two), and held dofs are released
-/// when a level gains by it. A joint target pulling one dof off its limit moves it (released),
-/// pushing it further out leaves it there in one pass.
+/// when a level gains by it. That includes the one-pass releases that only the posture term asked
+/// for, some of them followed by clamps solved in the null space the release left (both must occur).
+/// A joint target pulling one dof off its limit moves it (released), pushing it further out leaves
+/// it there in one pass.
 #[test]
 fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
     let mut rng = Rng(61);
     let params = StepParams::default();
     let (mut one_pass_with_held, mut released_total, mut released_in_null_space) = (0, 0, 0);
+    let mut released_and_clamped = 0;
     for case_index in 0..150 {
         let case = random_case(&mut rng);
         let n = case.n;
@@ -826,6 +829,9 @@ fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
             assert!(joints.posture.is_some(), "case {case_index}: released into the null space without a posture term");
             assert_eq!(step.info.passes, 1, "case {case_index}: a null-space release took another pass");
             released_in_null_space += step.info.released_in_null_space;
+            if step.info.clamped_in_null_space > 0 {
+                released_and_clamped += 1;
+            }
         }
         let expected = oracle(&case, case.levels.len(), &free, &fixed, joints.posture.as_deref(), &params);
         let scale = expected.dq.norm().max(1e-3);
@@ -835,6 +841,7 @@ fn dofs_resting_on_a_limit_start_held_and_are_released_when_a_level_gains() {
     assert!(one_pass_with_held > 20, "held dofs rarely saved a pass ({one_pass_with_held} steps)");
     assert!(released_total > 20, "held dofs were rarely released ({released_total})");
     assert!(released_in_null_space > 5, "no level-free release took the one-pass path ({released_in_null_space})");
+    assert!(released_and_clamped >= 3, "releases rarely went on to clamps in the null space ({released_and_clamped})");
 
     // One dof on its upper limit, and a joint target on it: inward (below the limit) it is released
     // and reaches the target; outward it stays on the limit after a single pass.

@@ -82,7 +82,8 @@
 //! posture term's least-squares motion along those directions (see
 //! `PrioritySolver::release_into_null_space`; exact without damping). On the clarinet-shaped
 //! benchmark such releases were 15 % of all steps, each a whole extra pass. When that motion would
-//! take a dof past a limit, the loop solves the hierarchy again with the released dofs free.
+//! take a dof past a limit, those dofs are stopped in the null space the release left (as below for
+//! a clamp), or else the loop solves the hierarchy again with the released dofs free.
 //!
 //! Likewise for a clamp: when a pass (that released nothing) takes dofs past a limit, and the null
 //! space `N` left below every level moves each of them freely enough, stopping them at their limits
@@ -474,6 +475,18 @@ impl Release {
     }
 }
 
+/// What [`PrioritySolver::release_into_null_space`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NullSpaceRelease {
+    /// The step holds the release and every dof is inside its limits.
+    Done,
+    /// The release is in `Release::candidate` (every released dof moving inward), but it takes
+    /// some dof past a limit; the step is unchanged.
+    PastLimit,
+    /// Not possible (a released dof would move outward); the step is unchanged.
+    Refused,
+}
+
 /// What is known of a new basis vector's orthogonality to the level's earlier ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Orthogonality {
@@ -597,6 +610,9 @@ struct Arrival {
     factor: Vec<f64>,
     right_side: Vec<f64>,
     candidate: Vec<f64>,
+    /// The pass's step while a release is tried with clamps (`n`), and `(D D^T)^-1 D e_k` (`n`).
+    saved: Vec<f64>,
+    gamma: Vec<f64>,
 }
 
 impl PrioritySolver {
@@ -641,6 +657,8 @@ impl PrioritySolver {
         grow(&mut self.arrival.factor, ARRIVAL_MAX * ARRIVAL_MAX, 0.0);
         grow(&mut self.arrival.right_side, ARRIVAL_MAX, 0.0);
         grow(&mut self.arrival.candidate, n, 0.0);
+        grow(&mut self.arrival.saved, n, 0.0);
+        grow(&mut self.arrival.gamma, n, 0.0);
         // A pass clamps at most n dofs, and the null-space motion at most n more.
         self.arrival.set.clear();
         self.arrival.set.reserve(2 * n);
@@ -743,9 +761,17 @@ impl PrioritySolver {
             let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
             if shortcuts && released > 0 && self.release.unfelt_only {
                 if let Some(target) = posture_dq {
-                    if self.release_into_null_space(q, lo, hi, movable, target) {
-                        released_in_null_space = released;
-                        break;
+                    match self.release_into_null_space(q, lo, hi, movable, target) {
+                        NullSpaceRelease::Done => {
+                            released_in_null_space = released;
+                            break;
+                        }
+                        NullSpaceRelease::PastLimit if self.release_and_clamp_in_null_space(q, lo, hi, movable) => {
+                            released_in_null_space = released;
+                            clamped_in_null_space += self.arrival.set.len();
+                            break;
+                        }
+                        _ => {}
                     }
                 }
             }
@@ -768,7 +794,7 @@ impl PrioritySolver {
                 self.arrival.set.push(j);
                 violations += 1;
             }
-            if shortcuts && violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi) {
+            if shortcuts && violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi, movable, false) {
                 clamped_in_null_space += self.arrival.set.len();
                 break;
             }
@@ -1124,7 +1150,14 @@ impl PrioritySolver {
     /// compensations, positive definite). This is exact without damping; where a level damps
     /// directions that the dof's column touches, the full pass would spread that level's damped
     /// solution over `j` too, and this answer keeps it on the free dofs (both keep every priority).
-    fn release_into_null_space(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool], target: &[f64]) -> bool {
+    fn release_into_null_space(
+        &mut self,
+        q: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        movable: &[bool],
+        target: &[f64],
+    ) -> NullSpaceRelease {
         let n = self.n;
         let release = &mut self.release;
         let count = release.released.len();
@@ -1142,7 +1175,7 @@ impl PrioritySolver {
         }
         let factor = &mut release.factor[..count * count];
         if !linalg::cholesky(normal, count, 0.0, factor) {
-            return false;
+            return NullSpaceRelease::Refused;
         }
         linalg::cholesky_solve(factor, count, right_side);
         let candidate = &mut release.candidate[..n];
@@ -1153,7 +1186,7 @@ impl PrioritySolver {
             // Outward (or NaN): the full pass, with every released dof free, decides instead.
             let inward = alpha * inward_sign > 0.0;
             if !inward {
-                return false;
+                return NullSpaceRelease::Refused;
             }
             linalg::axpy(alpha, &release.direction[k * n..(k + 1) * n], candidate);
         }
@@ -1162,12 +1195,49 @@ impl PrioritySolver {
                 let value = q[j] + candidate[j];
                 // As in the clamping loop, a NaN limit never binds.
                 if value < lo[j] || value > hi[j] {
-                    return false;
+                    return NullSpaceRelease::PastLimit;
                 }
             }
         }
         self.dq[..n].copy_from_slice(candidate);
-        true
+        NullSpaceRelease::Done
+    }
+
+    /// After [`NullSpaceRelease::PastLimit`]: takes the release's candidate step and stops the dofs
+    /// it takes past a limit by [`Self::clamp_in_null_space`] in the null space the release left,
+    /// `N + span(D)` (`D` the released dofs' directions, orthogonal to `N`); returns whether it did
+    /// (else the step, the clamped set and the released dofs are as the pass and the release test
+    /// left them, and the loop solves the hierarchy again).
+    fn release_and_clamp_in_null_space(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool]) -> bool {
+        let n = self.n;
+        self.arrival.saved[..n].copy_from_slice(&self.dq[..n]);
+        self.dq[..n].copy_from_slice(&self.release.candidate[..n]);
+        self.arrival.set.clear();
+        for j in 0..n {
+            if !movable[j] || self.clamped[j] {
+                continue;
+            }
+            let value = q[j] + self.dq[j];
+            let limit = if value < lo[j] {
+                lo[j]
+            } else if value > hi[j] {
+                hi[j]
+            } else {
+                continue;
+            };
+            self.clamped[j] = true;
+            self.clamp_value[j] = limit;
+            self.arrival.set.push(j);
+        }
+        if self.clamp_in_null_space(q, lo, hi, movable, true) {
+            return true;
+        }
+        self.dq[..n].copy_from_slice(&self.arrival.saved[..n]);
+        for &j in &self.arrival.set {
+            self.clamped[j] = false;
+        }
+        self.arrival.set.clear();
+        false
     }
 
     /// After a pass that clamped the dofs of `self.arrival.set` (and released none): stops them at
@@ -1185,7 +1255,18 @@ impl PrioritySolver {
     /// [`ARRIVAL_FREEDOM`] (the null space moves each clamped dof at least that well, so `|v|` stays
     /// within a few `|delta|`); a dof that the levels hold more firmly goes to the full pass, whose
     /// damping then decides. When `v` takes other dofs past a limit, they join `E`.
-    fn clamp_in_null_space(&mut self, q: &[f64], lo: &[f64], hi: &[f64]) -> bool {
+    ///
+    /// `after_release`: the step is a [`Self::release_into_null_space`] candidate, so the null space
+    /// is `N + span(D)`, whose projector adds `D^T (D D^T)^-1 D` (the factor of `D D^T` is in
+    /// `Release::factor`), and the released dofs may be clamped too.
+    fn clamp_in_null_space(
+        &mut self,
+        q: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        movable: &[bool],
+        after_release: bool,
+    ) -> bool {
         let n = self.n;
         let arrivals = self.arrival.set.len();
         let basis = &self.basis.rows[..self.basis.len * n];
@@ -1196,12 +1277,27 @@ impl PrioritySolver {
                 break false;
             }
             let arrival = &mut self.arrival;
+            let release = &self.release;
+            let released = release.released.len();
             for (a, &k) in arrival.set.iter().enumerate().skip(computed) {
                 let column = &mut arrival.columns[a * n..(a + 1) * n];
                 column.fill(0.0);
-                column[k] = 1.0;
-                for v in basis.chunks_exact(n) {
-                    linalg::axpy(-v[k], v, column);
+                // P_N e_k: zero for a dof outside the pass's free set (a released one).
+                if self.free[k] {
+                    column[k] = 1.0;
+                    for v in basis.chunks_exact(n) {
+                        linalg::axpy(-v[k], v, column);
+                    }
+                }
+                if after_release {
+                    let gamma = &mut arrival.gamma[..released];
+                    for (g, &kb) in gamma.iter_mut().zip(&release.released) {
+                        *g = release.direction[kb * n + k];
+                    }
+                    linalg::cholesky_solve(&release.factor[..released * released], released, gamma);
+                    for (&g, &kb) in gamma.iter().zip(&release.released) {
+                        linalg::axpy(g, &release.direction[kb * n..(kb + 1) * n], column);
+                    }
                 }
             }
             computed = count;
@@ -1226,7 +1322,8 @@ impl PrioritySolver {
             }
             let mut more = false;
             for j in 0..n {
-                if !self.free[j] || self.clamped[j] {
+                // The pass's free dofs, and the released ones (none unless after_release).
+                if !movable[j] || self.clamped[j] {
                     continue;
                 }
                 let value = q[j] + candidate[j];
