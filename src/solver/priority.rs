@@ -523,6 +523,41 @@ const ARRIVAL_MAX: usize = 8;
 /// that no level uses) at which a clamp is solved in the null space.
 const ARRIVAL_FREEDOM: f64 = 1.0 / 16.0;
 
+/// Clamps every dof `j` with `candidates[j]`, not clamped yet, that `q + step` takes past a limit:
+/// marks it clamped at that limit and appends it to `set`; returns how many. A NaN limit never
+/// binds.
+#[allow(clippy::too_many_arguments)]
+fn clamp_past_limits(
+    q: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+    step: &[f64],
+    candidates: &[bool],
+    clamped: &mut [bool],
+    clamp_value: &mut [f64],
+    set: &mut Vec<usize>,
+) -> usize {
+    let mut added = 0;
+    for (j, (&candidate, &dq)) in candidates.iter().zip(step).enumerate() {
+        if !candidate || clamped[j] {
+            continue;
+        }
+        let value = q[j] + dq;
+        let limit = if value < lo[j] {
+            lo[j]
+        } else if value > hi[j] {
+            hi[j]
+        } else {
+            continue;
+        };
+        clamped[j] = true;
+        clamp_value[j] = limit;
+        set.push(j);
+        added += 1;
+    }
+    added
+}
+
 /// Grows `v` to at least `len` entries (never shrinks, never reallocates once large enough).
 fn grow<T: Clone>(v: &mut Vec<T>, len: usize, value: T) {
     if v.len() < len {
@@ -775,25 +810,17 @@ impl PrioritySolver {
                     }
                 }
             }
-            let mut violations = 0;
             self.arrival.set.clear();
-            for j in 0..n {
-                if !self.free[j] {
-                    continue;
-                }
-                let value = q[j] + self.dq[j];
-                let limit = if value < lo[j] {
-                    lo[j]
-                } else if value > hi[j] {
-                    hi[j]
-                } else {
-                    continue;
-                };
-                self.clamped[j] = true;
-                self.clamp_value[j] = limit;
-                self.arrival.set.push(j);
-                violations += 1;
-            }
+            let violations = clamp_past_limits(
+                q,
+                lo,
+                hi,
+                &self.dq[..n],
+                &self.free[..n],
+                &mut self.clamped,
+                &mut self.clamp_value,
+                &mut self.arrival.set,
+            );
             if shortcuts && violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi, movable, false) {
                 clamped_in_null_space += self.arrival.set.len();
                 break;
@@ -1213,22 +1240,16 @@ impl PrioritySolver {
         self.arrival.saved[..n].copy_from_slice(&self.dq[..n]);
         self.dq[..n].copy_from_slice(&self.release.candidate[..n]);
         self.arrival.set.clear();
-        for j in 0..n {
-            if !movable[j] || self.clamped[j] {
-                continue;
-            }
-            let value = q[j] + self.dq[j];
-            let limit = if value < lo[j] {
-                lo[j]
-            } else if value > hi[j] {
-                hi[j]
-            } else {
-                continue;
-            };
-            self.clamped[j] = true;
-            self.clamp_value[j] = limit;
-            self.arrival.set.push(j);
-        }
+        clamp_past_limits(
+            q,
+            lo,
+            hi,
+            &self.dq[..n],
+            movable,
+            &mut self.clamped,
+            &mut self.clamp_value,
+            &mut self.arrival.set,
+        );
         if self.clamp_in_null_space(q, lo, hi, movable, true) {
             return true;
         }
@@ -1320,26 +1341,18 @@ impl PrioritySolver {
             for (column, &beta) in arrival.columns.chunks_exact(n).zip(right_side.iter()) {
                 linalg::axpy(beta, column, candidate);
             }
-            let mut more = false;
-            for j in 0..n {
-                // The pass's free dofs, and the released ones (none unless after_release).
-                if !movable[j] || self.clamped[j] {
-                    continue;
-                }
-                let value = q[j] + candidate[j];
-                let limit = if value < lo[j] {
-                    lo[j]
-                } else if value > hi[j] {
-                    hi[j]
-                } else {
-                    continue;
-                };
-                self.clamped[j] = true;
-                self.clamp_value[j] = limit;
-                arrival.set.push(j);
-                more = true;
-            }
-            if !more {
+            // The pass's free dofs, and the released ones (none unless after_release).
+            let more = clamp_past_limits(
+                q,
+                lo,
+                hi,
+                candidate,
+                movable,
+                &mut self.clamped,
+                &mut self.clamp_value,
+                &mut arrival.set,
+            );
+            if more == 0 {
                 break candidate.iter().all(|v| v.is_finite());
             }
         };
