@@ -1217,6 +1217,9 @@ impl PrioritySolver {
             }
             linalg::axpy(alpha, &release.direction[k * n..(k + 1) * n], candidate);
         }
+        if !linalg::all_finite(candidate) {
+            return NullSpaceRelease::Refused;
+        }
         for j in 0..n {
             if movable[j] && !self.clamped[j] {
                 let value = q[j] + candidate[j];
