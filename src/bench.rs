@@ -244,10 +244,19 @@ pub struct BenchFigures {
     pub us_per_iteration_median_one_pass: f64,
     pub one_pass_share: f64,
     pub frames: usize,
+    /// Solves timed per frame of the per-iteration figures (the fastest counts; see [`run_bench`]).
+    pub repeat: usize,
 }
 
 /// Runs the benchmark: `frames` frames of a 100 Hz trajectory.
-pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
+///
+/// With `repeat > 1`, every frame of the per-iteration figures is solved `repeat` times from the same
+/// posture and the fastest solve counts (each repeat gives the same result), which keeps a
+/// machine's slow spells, interrupts and migrations out of the figures. The repeats after the first
+/// recompute the forward kinematics that the first reuses from the previous frame, so this can only
+/// overstate the cost.
+pub fn run_bench(skeleton: Skeleton, frames: usize, repeat: usize) -> BenchFigures {
+    let repeat = repeat.max(1);
     let name = skeleton.name.clone();
     let mut scenario = BenchScenario::new(skeleton);
     let skeleton = scenario.skeleton.clone();
@@ -263,12 +272,20 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
     let mut passes = 0;
     // One report reused across frames, as a session does (`Solver::solve_into`).
     let mut report = SolveReport::default();
+    let mut start_q = posture.q.clone();
     for f in 0..frames {
         let truth = trajectory_posture(&skeleton, (f as f64 + 0.5) * dt * 7.0);
         scenario.set_goals_from(&truth, &mut fk);
-        let start = Instant::now();
-        solver.solve_into(&skeleton, &mut scenario.tasks, &mut posture, &one, &mut report);
-        let us = start.elapsed().as_secs_f64() * 1e6;
+        start_q.copy_from_slice(&posture.q);
+        let mut us = f64::INFINITY;
+        for r in 0..repeat {
+            if r > 0 {
+                posture.q.copy_from_slice(&start_q);
+            }
+            let start = Instant::now();
+            solver.solve_into(&skeleton, &mut scenario.tasks, &mut posture, &one, &mut report);
+            us = us.min(start.elapsed().as_secs_f64() * 1e6);
+        }
         if report.iterations == 1 {
             per_iteration.push(us);
             passes += report.clamp_passes;
@@ -313,6 +330,7 @@ pub fn run_bench(skeleton: Skeleton, frames: usize) -> BenchFigures {
         us_per_iteration_median_one_pass: percentile(&mut one_pass, 0.5),
         one_pass_share,
         frames,
+        repeat,
     }
 }
 

@@ -369,3 +369,24 @@ fn primo_bench_json_reports_the_required_fields() {
         assert!((0.0..=1.0).contains(&share), "{args:?}: {text}");
     }
 }
+
+/// `primo bench --repeat K` times each frame K times and keeps the fastest: the solves themselves are
+/// the same (same clamping passes and single-pass share as without it, and the same convergence),
+/// and the JSON says how many repeats were taken.
+#[test]
+fn primo_bench_repeat_times_the_same_solves() {
+    let figures = |extra: &[&str]| {
+        let mut args = vec!["bench", "--json", "--frames", "60"];
+        args.extend_from_slice(extra);
+        let out = primo().args(&args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_str::<serde_json::Value>(String::from_utf8(out.stdout).unwrap().trim()).unwrap()
+    };
+    let (once, thrice) = (figures(&[]), figures(&["--repeat", "3"]));
+    assert_eq!(once["repeat"].as_u64(), Some(1));
+    assert_eq!(thrice["repeat"].as_u64(), Some(3));
+    for key in ["clamp_passes_per_iteration", "one_pass_share", "iterations_to_converge_median", "converged_share"] {
+        assert_eq!(once[key], thrice[key], "{key}: {once} against {thrice}");
+    }
+    assert!(thrice["us_per_iteration_median"].as_f64().is_some_and(|us| us > 0.0));
+}

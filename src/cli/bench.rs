@@ -18,6 +18,10 @@ pub struct BenchArgs {
     /// Number of frames of the benchmark trajectory.
     #[arg(long, default_value_t = 2000)]
     pub frames: usize,
+    /// Solve each frame of the per-iteration figures this many times from the same posture and
+    /// keep the fastest (keeps a busy machine's slow spells out of the figures).
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
     /// Print the figures as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -35,15 +39,17 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Some(n) => generated_skeleton(n),
         None => super::load_skeleton(args.skeleton.as_deref(), units)?,
     };
-    let figures = run_bench(skeleton, args.frames.max(10));
+    let figures = run_bench(skeleton, args.frames.max(10), args.repeat);
     if args.json {
         println!("{}", serde_json::to_string(&figures)?);
     } else {
         println!("skeleton                     {}", figures.skeleton);
         println!("degrees of freedom           {}", figures.dofs);
         println!("constraints / levels         {} / {}", figures.constraints, figures.levels);
+        let fastest =
+            if figures.repeat > 1 { format!(", fastest of {} per frame", figures.repeat) } else { String::new() };
         println!(
-            "us per iteration (median)    {:.2}  (p90 {:.2})",
+            "us per iteration (median)    {:.2}  (p90 {:.2}{fastest})",
             figures.us_per_iteration_median, figures.us_per_iteration_p90
         );
         println!(
