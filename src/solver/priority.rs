@@ -76,10 +76,10 @@
 //!   with an all-free start. Letting the prediction alone decide there brought the chattering back.
 //!
 //! When every dof the test releases is one that no level feels (the free dofs compensate its
-//! motion on every level, so only the posture term asked for it) and the first pass clamped
-//! nothing, the release needs no second pass: the hierarchy with those dofs free has the same
-//! optima plus their compensated directions, so its answer is the first pass's step plus the
-//! posture term's least-squares motion along those directions (see
+//! motion on every level, so only the posture term asked for it), the release needs no second
+//! pass: the hierarchy with those dofs free has the same optima plus their compensated directions,
+//! so its answer is the first pass's step plus the posture term's least-squares motion along those
+//! directions (see
 //! `PrioritySolver::release_into_null_space`; exact without damping). On the clarinet-shaped
 //! benchmark such releases were 15 % of all steps, each a whole extra pass. When that motion would
 //! take a dof past a limit, those dofs are stopped in the null space the release left (as below for
@@ -483,7 +483,8 @@ enum NullSpaceRelease {
     /// The release is in `Release::candidate` (every released dof moving inward), but it takes
     /// some dof past a limit; the step is unchanged.
     PastLimit,
-    /// Not possible (a released dof would move outward); the step is unchanged.
+    /// Not possible (a released dof would move outward, or the candidate is not finite); the step
+    /// is unchanged.
     Refused,
 }
 
@@ -1163,8 +1164,8 @@ impl PrioritySolver {
 
     /// After a first pass whose release test released only dofs that no level feels (the posture
     /// term alone asked for them): adds their motion to the step without another pass, when that
-    /// keeps every dof inside its limits; returns whether it did (else the step is unchanged and the
-    /// loop solves the hierarchy again with them free).
+    /// keeps every dof inside its limits, and says what it did (see [`NullSpaceRelease`]; unless
+    /// `Done`, the step is unchanged).
     ///
     /// A released dof `j` that no level feels has a direction `d` (`d_j = 1`, the rest the free
     /// dofs' compensation, which lies in the row space of the levels solved) with `J_i d` below
