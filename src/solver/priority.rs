@@ -475,19 +475,6 @@ impl Release {
     }
 }
 
-/// What [`PrioritySolver::release_into_null_space`] did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum NullSpaceRelease {
-    /// The step holds the release and every dof is inside its limits.
-    Done,
-    /// The release is in `Release::candidate` (every released dof moving inward), but it takes
-    /// some dof past a limit; the step is unchanged.
-    PastLimit,
-    /// Not possible (a released dof would move outward, or the candidate is not finite); the step
-    /// is unchanged.
-    Refused,
-}
-
 /// What is known of a new basis vector's orthogonality to the level's earlier ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Orthogonality {
@@ -797,17 +784,10 @@ impl PrioritySolver {
             let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
             if shortcuts && released > 0 && self.release.unfelt_only {
                 if let Some(target) = posture_dq {
-                    match self.release_into_null_space(q, lo, hi, movable, target) {
-                        NullSpaceRelease::Done => {
-                            released_in_null_space = released;
-                            break;
-                        }
-                        NullSpaceRelease::PastLimit if self.release_and_clamp_in_null_space(q, lo, hi, movable) => {
-                            released_in_null_space = released;
-                            clamped_in_null_space += self.arrival.set.len();
-                            break;
-                        }
-                        _ => {}
+                    if self.release_into_null_space(q, lo, target) && self.settle_release(q, lo, hi, movable) {
+                        released_in_null_space = released;
+                        clamped_in_null_space += self.arrival.set.len();
+                        break;
                     }
                 }
             }
@@ -1163,9 +1143,9 @@ impl PrioritySolver {
     }
 
     /// After a first pass whose release test released only dofs that no level feels (the posture
-    /// term alone asked for them): adds their motion to the step without another pass, when that
-    /// keeps every dof inside its limits, and says what it did (see [`NullSpaceRelease`]; unless
-    /// `Done`, the step is unchanged).
+    /// term alone asked for them): their motion added to the step, into `Release::candidate` (the
+    /// step itself is unchanged; [`Self::settle_release`] takes it). Returns false when that is not
+    /// possible: a released dof would move outward, or the candidate is not finite.
     ///
     /// A released dof `j` that no level feels has a direction `d` (`d_j = 1`, the rest the free
     /// dofs' compensation, which lies in the row space of the levels solved) with `J_i d` below
@@ -1178,14 +1158,7 @@ impl PrioritySolver {
     /// compensations, positive definite). This is exact without damping; where a level damps
     /// directions that the dof's column touches, the full pass would spread that level's damped
     /// solution over `j` too, and this answer keeps it on the free dofs (both keep every priority).
-    fn release_into_null_space(
-        &mut self,
-        q: &[f64],
-        lo: &[f64],
-        hi: &[f64],
-        movable: &[bool],
-        target: &[f64],
-    ) -> NullSpaceRelease {
+    fn release_into_null_space(&mut self, q: &[f64], lo: &[f64], target: &[f64]) -> bool {
         let n = self.n;
         let release = &mut self.release;
         let count = release.released.len();
@@ -1203,7 +1176,7 @@ impl PrioritySolver {
         }
         let factor = &mut release.factor[..count * count];
         if !linalg::cholesky(normal, count, 0.0, factor) {
-            return NullSpaceRelease::Refused;
+            return false;
         }
         linalg::cholesky_solve(factor, count, right_side);
         let candidate = &mut release.candidate[..n];
@@ -1214,32 +1187,19 @@ impl PrioritySolver {
             // Outward (or NaN): the full pass, with every released dof free, decides instead.
             let inward = alpha * inward_sign > 0.0;
             if !inward {
-                return NullSpaceRelease::Refused;
+                return false;
             }
             linalg::axpy(alpha, &release.direction[k * n..(k + 1) * n], candidate);
         }
-        if !linalg::all_finite(candidate) {
-            return NullSpaceRelease::Refused;
-        }
-        for j in 0..n {
-            if movable[j] && !self.clamped[j] {
-                let value = q[j] + candidate[j];
-                // As in the clamping loop, a NaN limit never binds.
-                if value < lo[j] || value > hi[j] {
-                    return NullSpaceRelease::PastLimit;
-                }
-            }
-        }
-        self.dq[..n].copy_from_slice(candidate);
-        NullSpaceRelease::Done
+        linalg::all_finite(candidate)
     }
 
-    /// After [`NullSpaceRelease::PastLimit`]: takes the release's candidate step and stops the dofs
-    /// it takes past a limit by [`Self::clamp_in_null_space`] in the null space the release left,
-    /// `N + span(D)` (`D` the released dofs' directions, orthogonal to `N`); returns whether it did
-    /// (else the step, the clamped set and the released dofs are as the pass and the release test
-    /// left them, and the loop solves the hierarchy again).
-    fn release_and_clamp_in_null_space(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool]) -> bool {
+    /// Takes the step of [`Self::release_into_null_space`], stopping the dofs it takes past a limit
+    /// (left in `self.arrival.set`) by [`Self::clamp_in_null_space`] in the null space the release
+    /// left, `N + span(D)` (`D` the released dofs' directions, orthogonal to `N`). Returns whether
+    /// it did; else the step, the clamped set and the released dofs are as the pass and the release
+    /// test left them, and the loop solves the hierarchy again.
+    fn settle_release(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool]) -> bool {
         let n = self.n;
         self.arrival.saved[..n].copy_from_slice(&self.dq[..n]);
         self.dq[..n].copy_from_slice(&self.release.candidate[..n]);
@@ -1254,7 +1214,7 @@ impl PrioritySolver {
             &mut self.clamp_value,
             &mut self.arrival.set,
         );
-        if self.clamp_in_null_space(q, lo, hi, movable, true) {
+        if self.arrival.set.is_empty() || self.clamp_in_null_space(q, lo, hi, movable, true) {
             return true;
         }
         self.dq[..n].copy_from_slice(&self.arrival.saved[..n]);
@@ -1281,7 +1241,7 @@ impl PrioritySolver {
     /// within a few `|delta|`); a dof that the levels hold more firmly goes to the full pass, whose
     /// damping then decides. When `v` takes other dofs past a limit, they join `E`.
     ///
-    /// `after_release`: the step is a [`Self::release_into_null_space`] candidate, so the null space
+    /// `after_release`: the step is a [`Self::release_into_null_space`] step, so the null space
     /// is `N + span(D)`, whose projector adds `D^T (D D^T)^-1 D` (the factor of `D D^T` is in
     /// `Release::factor`), and the released dofs may be clamped too.
     fn clamp_in_null_space(
