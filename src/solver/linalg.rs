@@ -871,6 +871,8 @@ fn symmetric_eigen_ql(
 const SMALL_TRIDIAGONAL: usize = 16;
 
 /// `a . b` over `W` lanes with four partial sums (one four-lane accumulator), in a fixed order.
+/// [`dot`] computes the same sum for slices, but through its run-time SIMD dispatch and remainder
+/// loop: with it, a 12 x 12 [`symmetric_eigen`] took 2.9 to 3.2 us against 2.8 to 3.0 us.
 #[inline(always)]
 fn dot_lanes<const W: usize>(a: &[f64; W], b: &[f64; W]) -> f64 {
     let mut s = [0.0f64; 4];
