@@ -50,10 +50,26 @@
 //! Unreal: `pelvis`, `thigh_l`, `upperarm_l`); among those, the one that maps the most names wins.
 //! An alias never replaces a real joint name or an earlier alias.
 //!
+//! When no table fits, the names are mapped automatically from the words of the joint names and the
+//! shape of the tree ([`super::automap`]); [`map_names`] gives the order of all the sources and
+//! reports which name went to which joint by which rule, and what stayed unmapped.
+//!
 //! # Alias files
 //!
-//! One `alias = joint` per line; `#` starts a comment; blank lines are ignored; names are trimmed and
-//! may contain spaces or `:`. For example:
+//! A RON map from joint name to H-Anim name (or a list of them), the `--aliases` format:
+//!
+//! ```text
+//! // my rig
+//! {
+//!     "Bip01 L Hand": "l_wrist",
+//!     "Bip01 Head": "skullbase",
+//!     "Bip01 L Toe0": ["l_midtarsal", "l_metatarsophalangeal"],
+//! }
+//! ```
+//!
+//! or the older line format, read when the file does not start with `{`: one `alias = joint` per
+//! line (note the other direction); `#` starts a comment; blank lines are ignored; names are trimmed
+//! and may contain spaces or `:`. For example:
 //!
 //! ```text
 //! # my rig
@@ -71,7 +87,9 @@
 //! let pairs = aliases::parse_aliases("skullbase = Bip01 Head  # the head\nhumanoid_root=Bip01 Pelvis\n").unwrap();
 //! skeleton.add_aliases(&pairs).unwrap();
 //! assert_eq!(skeleton.joint_index("SKULLBASE"), Some(1));
-//! assert_eq!(aliases::apply_builtin_aliases(&mut skeleton), 0); // no built-in table fits this rig
+//! assert_eq!(aliases::builtin_aliases_for(&skeleton).1, None); // no built-in table fits this rig
+//! let ron = aliases::parse_aliases_ron(r#"{ "Bip01 Pelvis": ["sacroiliac", "humanoid_root"] }"#).unwrap();
+//! assert_eq!(ron[0], ("sacroiliac".to_string(), "Bip01 Pelvis".to_string()));
 //! ```
 
 use super::Skeleton;
@@ -320,17 +338,205 @@ pub fn builtin_aliases_for(skeleton: &Skeleton) -> (Vec<(String, String)>, Optio
     }
 }
 
-/// Adds the H-Anim aliases of whichever built-in table fits the skeleton's names; returns how many
-/// aliases were added (0 when no table fits, or all were already there).
+/// Adds the H-Anim aliases of whichever built-in table fits the skeleton's names or, when none
+/// fits, those of the automatic mapping ([`super::automap`]); returns how many aliases were added (0
+/// when nothing could be mapped, or all were already there). [`map_names`] does the same and says
+/// what went where.
 pub fn apply_builtin_aliases(skeleton: &mut Skeleton) -> usize {
-    let (pairs, _) = builtin_aliases_for(skeleton);
-    if pairs.is_empty() {
-        return 0;
-    }
     let before: usize = skeleton.joints().iter().map(|j| j.aliases.len()).sum();
-    let _ = skeleton.add_aliases(&pairs);
+    let _ = map_names(skeleton, &[], "");
     let after: usize = skeleton.joints().iter().map(|j| j.aliases.len()).sum();
     after - before
+}
+
+/// The H-Anim names the shipped recipes and sensor specs use: what [`map_names`] tries to resolve on
+/// every skeleton, and what `primo inspect` reports as mapped or not.
+pub const HANIM_NAMES: &[&str] = &[
+    "humanoid_root",
+    "sacroiliac",
+    "vl5",
+    "vt10",
+    "vc7",
+    "skullbase",
+    "skull_tip",
+    "head_tip",
+    "l_sternoclavicular",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "l_hand_tip",
+    "r_sternoclavicular",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+    "r_hand_tip",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "l_midtarsal",
+    "l_metatarsophalangeal",
+    "l_toe_tip",
+    "l_forefoot_tip",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
+    "r_midtarsal",
+    "r_metatarsophalangeal",
+    "r_toe_tip",
+    "r_forefoot_tip",
+];
+
+/// Where a name of a skeleton came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum NameSource {
+    /// The joint is called so.
+    OwnName,
+    /// An alias the skeleton already had (a skeleton file's `aliases`).
+    SkeletonAlias,
+    /// A user's alias file (its path).
+    UserFile(String),
+    /// A built-in table (its name).
+    Table(&'static str),
+    /// The automatic mapping from name words and the chain topology.
+    Automatic,
+}
+
+impl std::fmt::Display for NameSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NameSource::OwnName => write!(f, "joint name"),
+            NameSource::SkeletonAlias => write!(f, "skeleton alias"),
+            NameSource::UserFile(p) => write!(f, "user file {p}"),
+            NameSource::Table(t) => write!(f, "built-in table {t}"),
+            NameSource::Automatic => write!(f, "automatic"),
+        }
+    }
+}
+
+/// What [`map_names`] did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NameMapping {
+    /// `(name, joint index, source)` for every name of [`HANIM_NAMES`] that resolves, and for every
+    /// alias of the user's file.
+    pub mapped: Vec<(String, usize, NameSource)>,
+    /// The names of [`HANIM_NAMES`] that no joint answers to.
+    pub unmapped: Vec<String>,
+    /// Aliases that were refused, and joints whose names the automatic mapping could not place.
+    pub notes: Vec<String>,
+}
+
+/// Gives `skeleton` the recipes' H-Anim names, in this order, an earlier source always winning (an
+/// alias never replaces a joint's own name or an earlier alias):
+/// 1. the joints' own names and the aliases the skeleton already has;
+/// 2. `user`, `(alias, joint)` pairs from `user_source` (an `--aliases` file); a pair naming a joint
+///    the skeleton lacks is an error that names the file;
+/// 3. the built-in table that fits the rig, if one does;
+/// 4. only when no table fits, and the rig is not already H-Anim named (it has no joint called
+///    `humanoid_root`), the automatic mapping of [`super::automap`].
+///
+/// Tables go first because each was checked joint by joint on its rig; the automatic mapping is for
+/// what nobody checked, and running it after a table could only add guesses beside checked names
+/// (the CC rig's zero-length tips, which its table leaves out on purpose).
+pub fn map_names(skeleton: &mut Skeleton, user: &[(String, String)], user_source: &str) -> Result<NameMapping, String> {
+    let mut mapping = NameMapping::default();
+    let mut known: Vec<(String, usize, NameSource)> = Vec::new();
+    for name in HANIM_NAMES {
+        if let Some(j) = skeleton.joint_index(name) {
+            let own = skeleton.joint(j).name.eq_ignore_ascii_case(name);
+            known.push((name.to_string(), j, if own { NameSource::OwnName } else { NameSource::SkeletonAlias }));
+        }
+    }
+    let resolves = |s: &Skeleton, name: &str| s.joint_index(name).is_some();
+    for (alias, joint) in user {
+        let Some(j) = skeleton.joint_index(joint) else {
+            return Err(format!("{user_source}: no joint '{joint}' in skeleton '{}' (for '{alias}')", skeleton.name));
+        };
+        match skeleton.joint_index(alias) {
+            Some(other) if other != j => mapping.notes.push(format!(
+                "{user_source}: '{alias}' already names joint '{}', not '{joint}': ignored",
+                skeleton.joint(other).name
+            )),
+            Some(_) => {}
+            None => {
+                let _ = skeleton.add_aliases(&[(alias.clone(), joint.clone())]);
+                known.push((alias.clone(), j, NameSource::UserFile(user_source.to_string())));
+            }
+        }
+    }
+    let (pairs, table) = builtin_aliases_for(skeleton);
+    if let Some(table) = table {
+        for (alias, joint) in &pairs {
+            if !resolves(skeleton, alias) {
+                let _ = skeleton.add_aliases(&[(alias.clone(), joint.clone())]);
+                if let Some(j) = skeleton.joint_index(alias) {
+                    known.push((alias.clone(), j, NameSource::Table(table)));
+                }
+            }
+        }
+    } else if !skeleton.joints().iter().any(|j| j.name.eq_ignore_ascii_case("humanoid_root")) {
+        let auto = super::automap::automatic_names(skeleton);
+        for (alias, j) in auto.pairs {
+            if !resolves(skeleton, &alias) {
+                let target = skeleton.joint(j).name.clone();
+                let _ = skeleton.add_aliases(&[(alias.clone(), target)]);
+                known.push((alias, j, NameSource::Automatic));
+            }
+        }
+        mapping.notes.extend(auto.notes);
+    }
+    // report in the order of HANIM_NAMES, then the user's other aliases
+    for name in HANIM_NAMES {
+        match known.iter().position(|(n, _, _)| n.eq_ignore_ascii_case(name)) {
+            Some(k) => mapping.mapped.push(known[k].clone()),
+            None => mapping.unmapped.push(name.to_string()),
+        }
+    }
+    for entry in known {
+        if !HANIM_NAMES.iter().any(|n| n.eq_ignore_ascii_case(&entry.0)) {
+            mapping.mapped.push(entry);
+        }
+    }
+    Ok(mapping)
+}
+
+/// A joint's H-Anim name or names in a RON alias map.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum OneOrMany {
+    One(String),
+    Many(Vec<String>),
+}
+
+impl OneOrMany {
+    pub fn names(&self) -> &[String] {
+        match self {
+            OneOrMany::One(s) => std::slice::from_ref(s),
+            OneOrMany::Many(v) => v,
+        }
+    }
+}
+
+/// Parses a RON alias map, `{ "joint name": "h-anim name", "other joint": ["name", "name"], }`
+/// (joint name -> H-Anim name or names, as DESIGN.md's `--aliases` contract has it), into
+/// `(alias, joint)` pairs; the error gives the line and column.
+pub fn parse_aliases_ron(text: &str) -> Result<Vec<(String, String)>, String> {
+    let map: std::collections::BTreeMap<String, OneOrMany> = ron::from_str(text).map_err(|e| format!("{e}"))?;
+    let mut out = Vec::new();
+    for (joint, names) in &map {
+        for alias in names.names() {
+            if alias.trim().is_empty() || joint.trim().is_empty() {
+                return Err(format!("empty joint or alias name in '{joint}: {alias}'"));
+            }
+            out.push((alias.trim().to_string(), joint.trim().to_string()));
+        }
+    }
+    Ok(out)
+}
+
+/// Whether alias text is a RON map rather than `alias = joint` lines: its first character that is
+/// not blank or in a `//` comment line is `{`.
+fn is_ron_map(text: &str) -> bool {
+    text.lines().map(str::trim).find(|l| !l.is_empty() && !l.starts_with("//")).is_some_and(|l| l.starts_with('{'))
 }
 
 /// Parses alias text (`alias = joint` per line, `#` comments); the error names the line.
@@ -357,10 +563,13 @@ pub fn parse_aliases(text: &str) -> Result<Vec<(String, String)>, String> {
     Ok(out)
 }
 
-/// Reads an alias file (see the module docs); the error names the file and line.
+/// Reads an alias file, RON map or `alias = joint` lines (see the module docs), as `(alias, joint)`
+/// pairs; the error names the file and line.
 pub fn load_alias_file(path: &Path) -> Result<Vec<(String, String)>, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    parse_aliases(&String::from_utf8_lossy(&bytes)).map_err(|e| format!("{}: {e}", path.display()))
+    let text = String::from_utf8_lossy(&bytes);
+    let parsed = if is_ron_map(&text) { parse_aliases_ron(&text) } else { parse_aliases(&text) };
+    parsed.map_err(|e| format!("{}: {e}", path.display()))
 }
 
 #[cfg(test)]

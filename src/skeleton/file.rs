@@ -29,6 +29,10 @@
 //! (translations), `R(axis: (x, y, z))` and `T(axis: (x, y, z))` for other axes; each takes optional
 //! `min` and `max`. A joint may give `rest_rotation: (w, x, y, z)` (a unit quaternion, default
 //! identity) for a local frame that is rotated with respect to its parent.
+//!
+//! Names: each joint may list `aliases`, and the file may end with an `aliases` table from joint name
+//! to H-Anim name (or a list of names), `aliases: { "Bip01 Head": "skullbase" }`, the same map as an
+//! `--aliases` file (see [`super::aliases`]); a table entry naming no joint is an error.
 
 use super::{Dof, JointSpec, Skeleton, UpAxis};
 use glam::{DQuat, DVec3};
@@ -89,6 +93,10 @@ pub struct SkeletonFile {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
     pub joints: Vec<JointFile>,
+    /// Joint name -> H-Anim name (or names), the same map as an `--aliases` file: a rig's names kept
+    /// with the rig. Added to the joints' own `aliases` lists.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub aliases: std::collections::BTreeMap<String, super::aliases::OneOrMany>,
 }
 
 fn default_name() -> String {
@@ -101,6 +109,7 @@ fn v3(t: (f64, f64, f64)) -> DVec3 {
 
 impl SkeletonFile {
     pub fn into_skeleton(self) -> Result<Skeleton, String> {
+        let mut table_aliases = self.aliases;
         let mut specs = Vec::with_capacity(self.joints.len());
         for j in self.joints {
             let mut dofs = Vec::with_capacity(j.dofs.len());
@@ -137,16 +146,23 @@ impl SkeletonFile {
                 None => DQuat::IDENTITY,
                 Some((w, x, y, z)) => DQuat::from_xyzw(x, y, z, w),
             };
+            let mut aliases = j.aliases;
+            if let Some(key) = table_aliases.keys().find(|k| k.eq_ignore_ascii_case(&j.name)).cloned() {
+                aliases.extend(table_aliases.remove(&key).iter().flat_map(|a| a.names().to_vec()));
+            }
             specs.push(JointSpec {
                 name: j.name,
                 parent: j.parent,
-                aliases: j.aliases,
+                aliases,
                 offset_m: v3(j.offset),
                 rest_rotation: rest,
                 dofs,
                 mass_kg: j.mass,
                 com_local_m: v3(j.com),
             });
+        }
+        if let Some(missing) = table_aliases.keys().next() {
+            return Err(format!("aliases: no joint '{missing}'"));
         }
         Skeleton::with_name(&self.name, self.up, specs).map_err(|e| e.to_string())
     }
@@ -200,7 +216,7 @@ impl SkeletonFile {
                 com: j.com_local_m.into(),
             })
             .collect();
-        SkeletonFile { name: skeleton.name.clone(), up: skeleton.up, source: None, joints }
+        SkeletonFile { name: skeleton.name.clone(), up: skeleton.up, source: None, joints, aliases: Default::default() }
     }
 }
 

@@ -31,6 +31,7 @@
 //! ```
 
 pub mod aliases;
+pub mod automap;
 pub mod file;
 
 use glam::{DQuat, DVec3};
