@@ -250,6 +250,36 @@ fn user_maps_go_first_and_name_what_is_wrong() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `primo inspect --aliases` prints each name's joint and rule, and what it could not map.
+#[test]
+fn inspect_prints_the_mapping() {
+    let names = |p: usize, l: bool| {
+        let part = ["Shoulder", "UpperArm", "LowerArm", "Hand", "-", "-", "-", "-"][p];
+        format!("{part}_{}", if l { "L" } else { "R" })
+    };
+    let dir = temp_dir("inspect");
+    let skeleton_file = dir.join("rig.ron");
+    std::fs::write(&skeleton_file, primo::skeleton::file::skeleton_to_ron(&rig(&names, false))).expect("write");
+    let map = dir.join("map.ron");
+    std::fs::write(&map, "{ \"Chest\": \"vl5\" }").expect("write");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_primo"))
+        .arg("inspect")
+        .arg(&skeleton_file)
+        .arg("--aliases")
+        .arg(&map)
+        .output()
+        .expect("primo runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let line =
+        |name: &str| text.lines().find(|l| l.trim_start().starts_with(&format!("{name} "))).unwrap_or("").to_string();
+    assert!(line("vl5").contains("Chest") && line("vl5").contains("user file"), "{text}");
+    assert!(line("l_elbow").contains("LowerArm_L") && line("l_elbow").contains("automatic"), "{text}");
+    let missing = text.lines().find(|l| l.contains("not mapped:")).unwrap_or("");
+    assert!(missing.contains("l_knee") && !missing.contains("l_elbow"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 // ----- a renamed CMU clip ------------------------------------------------------------------------
 
 fn data_dir() -> Option<PathBuf> {

@@ -15,6 +15,10 @@ pub struct BenchArgs {
     /// Metres per file unit for BVH/ASF skeletons (m, cm, mm, in or a number).
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
     /// Number of frames of the benchmark trajectory.
     #[arg(long, default_value_t = 2000)]
     pub frames: usize,
@@ -37,7 +41,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     };
     let skeleton = match args.generated {
         Some(n) => generated_skeleton(n),
-        None => super::load_skeleton(args.skeleton.as_deref(), units)?,
+        None => super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?,
     };
     let figures = run_bench(skeleton, args.frames.max(10), args.repeat);
     if args.json {

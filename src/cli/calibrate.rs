@@ -57,6 +57,10 @@ pub struct CalibrateArgs {
     /// Metres per file unit for BVH/ASF skeletons and CSV recordings.
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
     /// After calibrating, run the recipe on this motion trial with the calibrated model and print its
     /// marker RMS per frame and frames per second.
     #[arg(long)]
@@ -104,7 +108,7 @@ pub fn calibrate_recipe(
 pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     let project = super::project_dir();
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let recording = recordings::read_markers(&args.recording, units)?;
     let search_dirs = vec![project.join("scripts")];
     let mut recipe = Recipe::load(&args.recipe, &skeleton, &search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -15,11 +15,15 @@ pub struct CheckArgs {
     /// Metres per file unit for BVH/ASF skeletons.
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
 }
 
 pub fn run(args: CheckArgs) -> anyhow::Result<()> {
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let dirs = vec![super::project_dir().join("scripts")];
     let mut recipe = Recipe::load(&args.recipe, &skeleton, &dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut tasks = TaskSet::new();

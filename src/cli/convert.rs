@@ -17,6 +17,10 @@ pub struct ConvertArgs {
     /// or a number.
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
     /// The ASF skeleton of an .amc input.
     #[arg(long)]
     pub asf: Option<PathBuf>,
@@ -41,7 +45,7 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
         let mut clip = read_clip(&args, units)?;
         if let Some(spec) = &args.markers {
             // H-Anim names work on imported skeletons, as in `primo eval` and in recipes.
-            crate::skeleton::aliases::apply_builtin_aliases(&mut clip.skeleton);
+            super::map_names(&mut clip.skeleton, args.aliases.as_deref())?;
             let specs = crate::eval::parse_sensor_spec(spec, &clip.skeleton)?;
             let up =
                 clip.postures.first().map(|p| recordings::bvh::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();

@@ -22,6 +22,10 @@ pub struct EvalArgs {
     /// Metres per file unit of the clip (m, cm, mm, in, ft or a number). Default: 1.
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
     /// Gaussian noise added to each sensor position axis, millimetres (standard deviation).
     #[arg(long, default_value_t = 0.0)]
     pub noise: f64,
@@ -48,8 +52,9 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let clip = crate::recordings::bvh::read_bvh(&args.truth, units.unwrap_or(1.0))
+    let mut clip = crate::recordings::bvh::read_bvh(&args.truth, units.unwrap_or(1.0))
         .with_context(|| format!("reading the truth clip {}", args.truth.display()))?;
+    super::map_names(&mut clip.skeleton, args.aliases.as_deref())?;
     let options = EvalOptions {
         sensors: args.sensors.clone(),
         noise_mm: args.noise,

@@ -13,6 +13,10 @@ pub struct InspectArgs {
     /// Metres per file unit for formats that do not declare it (BVH, CSV): m, cm, mm, in or a number.
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
 }
 
 pub fn run(args: InspectArgs) -> anyhow::Result<()> {
@@ -36,16 +40,19 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
                 println!("  up axis of the motion: {:?}", recordings::bvh::guess_up_axis(&clip.skeleton, first));
             }
             print_skeleton(&clip.skeleton);
+            print_names(clip.skeleton, args.aliases.as_deref())?;
         }
         "ron" => {
             let s = crate::skeleton::file::load_skeleton_ron(path).map_err(anyhow::Error::msg)?;
             println!("{}: skeleton", path.display());
             print_skeleton(&s);
+            print_names(s, args.aliases.as_deref())?;
         }
         "asf" => {
             let s = recordings::asf::read_asf(path, units).with_context(|| format!("reading {}", path.display()))?;
             println!("{}: skeleton (ASF)", path.display());
             print_skeleton(&s);
+            print_names(s, args.aliases.as_deref())?;
         }
         other => anyhow::bail!("{}: cannot inspect '.{other}' files (c3d, trc, csv, bvh, ron, asf)", path.display()),
     }
@@ -110,6 +117,23 @@ fn print_skeleton(s: &Skeleton) {
             .collect();
         println!("  {:<28} {:<20} {:>8.3}  {}", j.name, parent, j.mass_kg, dofs.join(" "));
     }
+}
+
+/// The recipes' H-Anim names on this skeleton: which joint answers to each and by which rule, what
+/// no joint answers to, and what the automatic mapping refused.
+fn print_names(mut s: Skeleton, aliases: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let mapping = super::map_names(&mut s, aliases)?;
+    println!("  H-Anim names ({} mapped, {} not):", mapping.mapped.len(), mapping.unmapped.len());
+    for (name, joint, source) in &mapping.mapped {
+        println!("    {:<24} -> {:<28} {}", name, s.joint(*joint).name, source);
+    }
+    if !mapping.unmapped.is_empty() {
+        println!("  not mapped: {}", mapping.unmapped.join(", "));
+    }
+    for note in &mapping.notes {
+        println!("  note: {note}");
+    }
+    Ok(())
 }
 
 fn axis_name(a: glam::DVec3) -> String {

@@ -103,11 +103,42 @@ pub fn load_skeleton(
     path: Option<&std::path::Path>,
     units_m: Option<f64>,
 ) -> anyhow::Result<crate::skeleton::Skeleton> {
+    load_skeleton_with_aliases(path, units_m, None)
+}
+
+/// [`load_skeleton`] with a user's `--aliases` file, which goes before the built-in tables and the
+/// automatic mapping.
+pub fn load_skeleton_with_aliases(
+    path: Option<&std::path::Path>,
+    units_m: Option<f64>,
+    aliases: Option<&std::path::Path>,
+) -> anyhow::Result<crate::skeleton::Skeleton> {
+    let mut skeleton = read_skeleton(path, units_m)?;
+    map_names(&mut skeleton, aliases)?;
+    Ok(skeleton)
+}
+
+/// Gives a skeleton the recipes' H-Anim names: the user's `--aliases` file when there is one, then
+/// the built-in tables or the automatic mapping (`skeleton::aliases::map_names`); says what went where.
+pub fn map_names(
+    skeleton: &mut crate::skeleton::Skeleton,
+    aliases: Option<&std::path::Path>,
+) -> anyhow::Result<crate::skeleton::aliases::NameMapping> {
+    use crate::skeleton::aliases;
+    let (pairs, source) = match aliases {
+        Some(p) => (aliases::load_alias_file(p).map_err(anyhow::Error::msg)?, p.display().to_string()),
+        None => (Vec::new(), String::new()),
+    };
+    aliases::map_names(skeleton, &pairs, &source).map_err(anyhow::Error::msg)
+}
+
+/// A skeleton as its file describes it, before any name mapping.
+fn read_skeleton(path: Option<&std::path::Path>, units_m: Option<f64>) -> anyhow::Result<crate::skeleton::Skeleton> {
     use anyhow::Context;
     let default = project_dir().join("skeletons/humanoid.ron");
     let path = path.unwrap_or(&default);
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let mut skeleton = match ext.as_str() {
+    let skeleton = match ext.as_str() {
         "ron" => crate::skeleton::file::load_skeleton_ron(path).map_err(anyhow::Error::msg)?,
         "bvh" => {
             crate::recordings::bvh::read_bvh(path, units_m.unwrap_or(1.0))
@@ -118,7 +149,6 @@ pub fn load_skeleton(
             .with_context(|| format!("loading skeleton {}", path.display()))?,
         other => anyhow::bail!("{}: unknown skeleton format '.{other}' (use .ron, .bvh or .asf)", path.display()),
     };
-    crate::skeleton::aliases::apply_builtin_aliases(&mut skeleton);
     Ok(skeleton)
 }
 

@@ -37,6 +37,10 @@ pub struct RunArgs {
     /// Metres per file unit for BVH/ASF skeletons and CSV recordings (m, cm, mm, in or a number).
     #[arg(long)]
     pub units: Option<String>,
+    /// Joint name -> H-Anim name map (RON; or `alias = joint` lines) for the skeleton's names,
+    /// applied before the built-in tables and the automatic mapping.
+    #[arg(long)]
+    pub aliases: Option<PathBuf>,
     /// Solve every frame until converged, stable or the iteration cap (the default).
     #[arg(long, conflicts_with = "online")]
     pub offline: bool,
@@ -186,7 +190,7 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         args.report = Some(PathBuf::from("out/clarinet_report.json"));
     }
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
 
     let mut recordings = args.recording.clone();
     recordings.sort();
@@ -274,7 +278,7 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
 /// its recording can be shared as one folder.
 fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<String>> {
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let recipe = Recipe::load(recipe_path, &skeleton, &[super::project_dir().join("scripts")])
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let Some(uri) = recipe.declared_devices().first().cloned() else {
@@ -492,7 +496,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     let uri = args.device.clone().unwrap_or_default();
     let recipe_path = args.recipe.clone().unwrap_or_else(|| project.join("scripts/clarinet.rhai"));
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let skeleton = super::load_skeleton(args.skeleton.as_deref(), units)?;
+    let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let options = crate::devices::DeviceOptions { file_units_m: units, ..Default::default() };
     let mut device = crate::devices::open(&uri, &options)?;
     let recipe =
