@@ -7,9 +7,13 @@
 //! - a **weight** within its level (levels are weighted least squares);
 //! - a **recruited joint set**: the joints allowed to move for it (a list, or a count of joints up the
 //!   chain from its effector); the other columns of its Jacobian are zero;
-//! - an **activity** with a ramp, so that switching a task on or off never makes the body pop: the error
-//!   a task asks to correct is scaled by its activation, which moves linearly between 0 and 1 over
-//!   `ramp_s` seconds of frames;
+//! - an **activity** with a ramp, so that switching a task on or off never makes the body pop: the
+//!   activation moves linearly between 0 and 1 over `ramp_s` seconds of frames. Ramping out, the error
+//!   a task asks to correct is scaled by its activation. Ramping in, that is not enough: an offline
+//!   solve iterates to convergence, so a scaled step still closes the whole gap in one frame. A task
+//!   with a goal point or rotation therefore ramps in by its goal instead (a [`GoalBlend`]): the goal
+//!   starts where the effector is and slides to the real goal over the ramp, whatever the number of
+//!   iterations. The same blend smooths a computed goal that jumps ([`TaskSet::blend_goal`]);
 //! - a **tolerance** (metres or radians) under which it counts as met, and a **clamp** on the norm of
 //!   the error step it asks for in one iteration (keeps the linearisation valid).
 //!
@@ -170,6 +174,64 @@ pub struct Task {
     pub activation: f64,
     /// Set when the goal comes from a sensor whose sample is missing: the task ramps out meanwhile.
     pub goal_missing: bool,
+    /// While set, the goal the task aims at slides from where the effector was to its real goal.
+    pub blend: Option<GoalBlend>,
+}
+
+/// A goal brought in gradually: the task aims at `goal - w d0` (positions) or
+/// `slerp(1, r0, w) goal` (rotations), where `d0` / `r0` is how far the effector was from the goal
+/// when the blend was captured, and `w = 1 - elapsed / duration` falls linearly to 0. The offset
+/// follows the goal: a sensor that moves during the blend is followed, and only the discrepancy at
+/// the start is faded. Captured at the first evaluation of the task after the blend starts (the start
+/// of the next solve, from the posture the previous frame left).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalBlend {
+    pub duration_s: f64,
+    pub elapsed_s: f64,
+    /// Goal minus effector position at capture (points), metres.
+    pub point_offset_m: Option<DVec3>,
+    /// `effector * goal^-1` at capture (world frame), for orientation goals.
+    pub rotation_offset: Option<DQuat>,
+    captured: bool,
+}
+
+impl GoalBlend {
+    pub fn new(duration_s: f64) -> Self {
+        GoalBlend { duration_s, elapsed_s: 0.0, point_offset_m: None, rotation_offset: None, captured: false }
+    }
+    /// Share of the captured offset still applied (1 at the start, 0 at the end).
+    pub fn weight(&self) -> f64 {
+        if self.duration_s <= 0.0 {
+            0.0
+        } else {
+            (1.0 - self.elapsed_s / self.duration_s).clamp(0.0, 1.0)
+        }
+    }
+    fn point_goal(&mut self, goal_m: DVec3, effector_m: DVec3) -> DVec3 {
+        if !self.captured || self.point_offset_m.is_none() {
+            self.point_offset_m = Some(goal_m - effector_m);
+        }
+        goal_m - self.point_offset_m.unwrap_or(DVec3::ZERO) * self.weight()
+    }
+    fn rotation_goal(&mut self, goal: DQuat, effector: DQuat) -> DQuat {
+        if !self.captured || self.rotation_offset.is_none() {
+            let r = effector * goal.conjugate();
+            self.rotation_offset = Some(if r.w < 0.0 { -r } else { r });
+        }
+        let r = self.rotation_offset.unwrap_or(DQuat::IDENTITY);
+        DQuat::IDENTITY.slerp(r, self.weight()) * goal
+    }
+}
+
+/// True for the kinds whose goal a [`GoalBlend`] can move (a point or a rotation to aim at).
+pub fn blends_goal(kind: &TaskKind) -> bool {
+    matches!(
+        kind,
+        TaskKind::Position { .. }
+            | TaskKind::Orientation { .. }
+            | TaskKind::Pose { .. }
+            | TaskKind::CenterOfMass(ComTarget::Point { .. })
+    )
 }
 
 impl Task {
@@ -186,6 +248,7 @@ impl Task {
             enabled: true,
             activation: 1.0,
             goal_missing: false,
+            blend: None,
         }
     }
     pub fn with_priority(mut self, priority: u32) -> Self {
@@ -319,10 +382,37 @@ impl TaskSet {
             None => false,
         }
     }
-    /// Advances every activation ramp by one frame of `dt_s` seconds.
+    /// Brings the task's next goal in gradually over `duration_s` seconds, from where its effector is
+    /// at the next solve (see [`GoalBlend`]); a blend already running restarts from there. Returns
+    /// false for a stale handle or a kind without a point or rotation goal.
+    pub fn blend_goal(&mut self, handle: TaskHandle, duration_s: f64) -> bool {
+        match self.tasks.get_mut(handle) {
+            Some(t) if blends_goal(&t.kind) && duration_s > 0.0 => {
+                t.blend = Some(GoalBlend::new(duration_s));
+                true
+            }
+            _ => false,
+        }
+    }
+    /// Advances every activation ramp and goal blend by one frame of `dt_s` seconds. A task that
+    /// starts ramping in (its activation below 1 and rising) starts a [`GoalBlend`] over its ramp
+    /// time; the blend ends no earlier than the activation reaches 1.
     pub fn advance_ramps(&mut self, dt_s: f64) {
         for (_, t) in self.tasks.iter_mut() {
             let target = if t.enabled && !t.goal_missing { 1.0 } else { 0.0 };
+            if target == 0.0 {
+                t.blend = None;
+            } else if t.activation < 1.0 && t.blend.is_none() && t.ramp_s > 0.0 && dt_s > 0.0 && blends_goal(&t.kind) {
+                // Ramping in (from off, or back from a ramp-out cut short): the goal may be far from
+                // the effector, and only a moving goal stops a converging solve from jumping to it.
+                t.blend = Some(GoalBlend::new(t.ramp_s));
+            }
+            if let Some(b) = &mut t.blend {
+                b.elapsed_s += dt_s.max(0.0);
+                if b.elapsed_s >= b.duration_s {
+                    t.blend = None;
+                }
+            }
             if t.ramp_s <= 0.0 || dt_s <= 0.0 {
                 t.activation = target;
             } else {
@@ -418,20 +508,31 @@ pub fn task_error(
     scratch: &mut TaskScratch,
 ) -> Option<([f64; 6], usize)> {
     let mut e = [0.0; 6];
+    let blend = &mut task.blend;
+    let point_goal = |blend: &mut Option<GoalBlend>, goal_m: DVec3, p: DVec3| match blend {
+        Some(b) => b.point_goal(goal_m, p),
+        None => goal_m,
+    };
+    let rotation_goal = |blend: &mut Option<GoalBlend>, goal: DQuat, r: DQuat| match blend {
+        Some(b) => b.rotation_goal(goal, r),
+        None => goal,
+    };
     let rows = match &mut task.kind {
         TaskKind::Position { effector, local_offset_m, goal_m } => {
             let p = fk.point_world(*effector, *local_offset_m);
-            put3(&mut e, 0, *goal_m - p);
+            put3(&mut e, 0, point_goal(blend, *goal_m, p) - p);
             3
         }
         TaskKind::Orientation { effector, goal } => {
-            put3(&mut e, 0, kinematics::rotation_error(fk.world_from_joint[*effector].quat(), *goal));
+            let r = fk.world_from_joint[*effector].quat();
+            put3(&mut e, 0, kinematics::rotation_error(r, rotation_goal(blend, *goal, r)));
             3
         }
         TaskKind::Pose { effector, local_offset_m, goal_m, goal } => {
             let p = fk.point_world(*effector, *local_offset_m);
-            put3(&mut e, 0, *goal_m - p);
-            put3(&mut e, 3, kinematics::rotation_error(fk.world_from_joint[*effector].quat(), *goal));
+            let r = fk.world_from_joint[*effector].quat();
+            put3(&mut e, 0, point_goal(blend, *goal_m, p) - p);
+            put3(&mut e, 3, kinematics::rotation_error(r, rotation_goal(blend, *goal, r)));
             6
         }
         TaskKind::FixPosition { effector, local_offset_m, held_m } => {
@@ -441,7 +542,7 @@ pub fn task_error(
             3
         }
         TaskKind::CenterOfMass(ComTarget::Point { goal_m, horizontal_only }) => {
-            let d = *goal_m - fk.com_world;
+            let d = point_goal(blend, *goal_m, fk.com_world) - fk.com_world;
             if *horizontal_only {
                 let (a, b) = floor_basis(up);
                 e[0] = d.dot(a);
@@ -510,6 +611,9 @@ pub fn task_error(
         }
         TaskKind::Posture { .. } => return None,
     };
+    if let Some(b) = &mut task.blend {
+        b.captured = true;
+    }
     Some((e, rows))
 }
 
@@ -566,7 +670,8 @@ pub fn linearize(
 ) -> f64 {
     let n = skeleton.dof_count();
     let w = task.weight.max(0.0).sqrt();
-    let activation = task.activation;
+    // A blending goal already makes the ramp; scaling the step too would slow it again online.
+    let activation = if task.blend.is_some() { 1.0 } else { task.activation };
     let max_step = task.max_step;
     if let TaskKind::JointTarget { joint, values } = &task.kind {
         let range = skeleton.dof_range(*joint);
