@@ -10,6 +10,7 @@
 //! - [`tasks`]: the constraints and the [`tasks::TaskSet`] with generational handles.
 //! - [`solver`]: the strict-priority solver of Baerlocher & Boulic (2004) and a one-level baseline.
 //! - [`recordings`]: C3D, TRC, BVH, ASF/AMC and CSV readers and writers.
+//! - [`filter`]: sensor filters (One Euro online, zero-phase Butterworth offline).
 //! - [`calibrate`]: marker offsets and segment scales from a calibration trial.
 
 pub mod bench;
@@ -17,6 +18,7 @@ pub mod calibrate;
 pub mod cli;
 pub mod devices;
 pub mod eval;
+pub mod filter;
 pub mod frame;
 pub mod kinematics;
 pub mod plot;

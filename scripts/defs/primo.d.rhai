@@ -8,7 +8,7 @@
 //   fn on_sensor_found(name): Runs when a missing sensor is seen again.
 // Reach constraints from callbacks by name: position("l_wrist", #{ name: "lhand" }) at the top
 // level, constraint("lhand") in on_frame. Top-level constants are global::NAME in functions.
-// Options of the creation functions (opts map): name, priority, weight, recruit, tolerance, offset, goal, ramp, max_step, active, margin, horizontal.
+// Options of the creation functions (opts map): name, priority, weight, recruit, tolerance, offset, goal, ramp, goal_ramp, max_step, active, margin, horizontal.
 
 module static;
 
@@ -147,6 +147,11 @@ fn sensor(name: String) -> Sensor;
 /// - alias: the name the recipe uses
 /// - sensor: the device's name for it
 fn sensor_alias(alias: String, sensor: String) -> ();
+
+/// Filters a sensor before the recipe sees it: one_euro (causal, every frame; mincutoff Hz, beta, dcutoff Hz) or lowpass (zero-phase Butterworth over the whole recording, offline runs only; cutoff Hz). primo run/eval --filter replaces these rules. See docs/filters.md.
+/// - sensor: a sensor name, or "*" for every sensor without its own rule
+/// - options: kind ("one_euro", "lowpass" or "none") and its parameters
+fn filter(sensor: String, options: Map) -> ();
 
 /// Declares the device the recipe expects (the session decides whether to use it).
 /// - uri: for example "replay:walk.c3d"

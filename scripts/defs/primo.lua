@@ -55,7 +55,8 @@
 ---@field tolerance? number residual under which it is met, metres or radians (default 0.001)
 ---@field offset? primo.Vec3 controlled point in the effector's frame (position, pose, fix_position)
 ---@field goal? primo.Vec3|primo.Quat|primo.Sensor|number[] initial goal
----@field ramp? number seconds to ramp in and out (default 0)
+---@field ramp? number seconds to ramp in and out; ramping in, the goal slides in from the effector (default 0)
+---@field goal_ramp? number seconds over which a goal set again after frames without one slides in from the effector (default 0)
 ---@field max_step? number largest error step per iteration (default 0.1)
 ---@field active? boolean start switched on (default true)
 ---@field margin? number center_of_mass support: inset of the support polygon, metres (default 0.02)
@@ -68,6 +69,14 @@
 ---@field tolerance? number tolerance of every constraint
 ---@field damping? number largest damping
 ---@field budget_us? integer time budget per frame, microseconds (online)
+
+---Options of primo.filter.
+---@class primo.FilterOptions
+---@field kind? "one_euro"|"lowpass"|"none" the filter
+---@field mincutoff? number one_euro: cut-off at rest, Hz (default 1)
+---@field beta? number one_euro: cut-off increase per m/s (or rad/s) of speed (default 1)
+---@field dcutoff? number one_euro: cut-off of the speed estimate, Hz (default 1)
+---@field cutoff? number lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)
 
 ---Options of primo.calibrate.
 ---@class primo.CalibrateOptions
@@ -198,6 +207,11 @@ function primo.sensor(name) end
 ---@param alias string the name the recipe uses
 ---@param sensor string the device's name for it
 function primo.sensor_alias(alias, sensor) end
+
+--- Filters a sensor before the recipe sees it: one_euro (causal, every frame; mincutoff Hz, beta, dcutoff Hz) or lowpass (zero-phase Butterworth over the whole recording, offline runs only; cutoff Hz). primo run/eval --filter replaces these rules. See docs/filters.md.
+---@param sensor string a sensor name, or "*" for every sensor without its own rule
+---@param options primo.FilterOptions kind ("one_euro", "lowpass" or "none") and its parameters
+function primo.filter(sensor, options) end
 
 --- Declares the device the recipe expects (the session decides whether to use it).
 ---@param uri string for example "replay:walk.c3d"

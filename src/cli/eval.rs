@@ -48,6 +48,11 @@ pub struct EvalArgs {
     /// performer's size, as in uncalibrated tracking). Default 1.
     #[arg(long, default_value_t = 1.0)]
     pub skeleton_scale: f64,
+    /// Sensor filter for every sensor, replacing the recipe's filter(...) rules: none,
+    /// lowpass[:cutoff=HZ] or one_euro[:mincutoff=HZ,beta=B,dcutoff=HZ]. With --noise the report adds
+    /// a row with the other choice (unfiltered, or the default lowpass). See docs/filters.md.
+    #[arg(long, value_name = "KIND")]
+    pub filter: Option<String>,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
@@ -63,6 +68,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         iterations: args.iterations,
         baseline: args.baseline,
         skeleton_scale: args.skeleton_scale,
+        filter: super::run::filter_arg(args.filter.as_deref())?,
     };
     let dirs = vec![super::project_dir().join("scripts")];
     let result = evaluate(&clip, &args.recipe, &dirs, &options)?;
@@ -76,6 +82,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
 
 fn runs(r: &EvalResult) -> Vec<&Metrics> {
     std::iter::once(&r.prioritized).chain(r.baseline.as_ref()).collect()
+}
+
+/// The runs, then the filter comparison run (a row after the solver rows, so the first table keeps
+/// its contract: its first rows are the solvers).
+fn runs_with_comparison(r: &EvalResult) -> Vec<&Metrics> {
+    runs(r).into_iter().chain(r.filter_comparison.as_ref().map(|(m, _)| m)).collect()
 }
 
 fn skating(m: &Metrics) -> String {
@@ -99,7 +111,7 @@ pub fn table(r: &EvalResult) -> String {
         "{:<12} {:>10} {:>10} {:>14} {:>14} {:>12} {:>8}",
         "solver", "MPJPE cm", "rot deg", "jitter m/s3", "truth m/s3", "skate m/s", "fps"
     );
-    for m in runs(r) {
+    for m in runs_with_comparison(r) {
         let _ = writeln!(
             s,
             "{:<12} {:>10.2} {:>10.2} {:>14.1} {:>14.1} {:>12} {:>8.0}",
@@ -111,6 +123,14 @@ pub fn table(r: &EvalResult) -> String {
             skating(m),
             m.fps
         );
+    }
+    match &r.filter_comparison {
+        Some((m, other)) => {
+            let _ = writeln!(s, "sensor filter: {} ({} row: {other})", r.filter, m.solver);
+        }
+        None => {
+            let _ = writeln!(s, "sensor filter: {}", r.filter);
+        }
     }
     for m in runs(r) {
         let levels: Vec<String> = m
@@ -157,7 +177,7 @@ pub fn table(r: &EvalResult) -> String {
 pub fn csv(r: &EvalResult) -> String {
     let mut s =
         String::from("solver,joint,position_cm,rotation_deg,jitter_solved_m_s3,jitter_truth_m_s3,foot_skating_m_s\n");
-    for m in runs(r) {
+    for m in runs_with_comparison(r) {
         let skate = m.foot_skating_m_s.map(|v| format!("{v}")).unwrap_or_default();
         let _ = writeln!(
             s,

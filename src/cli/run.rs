@@ -56,6 +56,10 @@ pub struct RunArgs {
     /// Solve every constraint on one level with weights (the classical IK baseline).
     #[arg(long)]
     pub baseline: bool,
+    /// Sensor filter for every sensor, replacing the recipe's filter(...) rules: none, lowpass[:cutoff=HZ]
+    /// (zero-phase, offline runs) or one_euro[:mincutoff=HZ,beta=B,dcutoff=HZ] (see docs/filters.md).
+    #[arg(long, value_name = "KIND")]
+    pub filter: Option<String>,
     /// Write the solved motion as BVH.
     #[arg(long)]
     pub bvh: Option<PathBuf>,
@@ -164,6 +168,7 @@ struct Job {
 
 pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     install_ctrl_c();
+    filter_arg(args.filter.as_deref())?;
     if args.device.is_none() && args.recording.is_empty() {
         if let Some(recipe) = &args.recipe {
             if let Some(uri) = declared_device(recipe, &args)? {
@@ -300,6 +305,12 @@ fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<
     Ok(Some(uri))
 }
 
+/// `--filter KIND[:name=value,...]` as one rule for every sensor.
+pub fn filter_arg(text: Option<&str>) -> anyhow::Result<Option<crate::filter::FilterConfig>> {
+    text.map(|t| crate::filter::FilterSpec::parse(t).map(crate::filter::FilterConfig::all).map_err(anyhow::Error::msg))
+        .transpose()
+}
+
 fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
     let bad = || anyhow::anyhow!("--shard '{text}': use K/N with 1 <= K <= N, for example 2/8");
     let (k, n) = text.split_once('/').ok_or_else(bad)?;
@@ -326,7 +337,7 @@ fn run_recording(
     progress: bool,
 ) -> anyhow::Result<RunOutcome> {
     let units = super::parse_units_arg(args.units.as_deref())?;
-    let recording = recordings::read_markers(&job.recording, units)?;
+    let mut recording = recordings::read_markers(&job.recording, units)?;
     let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
     let calibration = super::calibrate::for_run(
         args.calibration.as_deref(),
@@ -342,9 +353,17 @@ fn run_recording(
         up: recording.up,
         watch: args.watch,
         solver_mode: if args.baseline { SolverMode::Baseline } else { SolverMode::Prioritized },
+        filter: filter_arg(args.filter.as_deref())?,
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if matches!(mode, Mode::Offline { .. }) {
+        // The zero-phase low-pass needs the whole recording, so it runs here, before the first frame.
+        let filtered = session.filter_config().apply_offline(&mut recording);
+        if filtered > 0 {
+            eprintln!("filter: {} on {filtered} sensor(s)", session.filter_config().describe());
+        }
+    }
     let rms_markers = super::calibrate::apply_for_run(&mut session, calibration.as_ref(), &recording)?;
     let mut marker_rms = crate::calibrate::RmsStats::default();
     let skeleton = &session.skeleton.clone();
@@ -506,6 +525,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         mode,
         watch: true,
         solver_mode: if args.baseline { SolverMode::Baseline } else { SolverMode::Prioritized },
+        filter: filter_arg(args.filter.as_deref())?,
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -10,6 +10,7 @@
 //! Every metric is a free function on plain arrays (`positions[frame][joint]`) so that it can be
 //! tested on synthetic data, independently of the solver.
 
+use crate::filter::{FilterConfig, FilterSpec};
 use crate::frame::SensorFrame;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
@@ -47,6 +48,8 @@ pub struct EvalOptions {
     /// avatar a few per cent off the performer's size is the everyday case of uncalibrated tracking,
     /// and it is where goals start to conflict: a tracker the shorter limb cannot reach.
     pub skeleton_scale: f64,
+    /// Sensor filters replacing the recipe's `filter(...)` rules (`--filter`); `None` keeps them.
+    pub filter: Option<FilterConfig>,
 }
 
 impl Default for EvalOptions {
@@ -59,6 +62,7 @@ impl Default for EvalOptions {
             iterations: 20,
             baseline: false,
             skeleton_scale: 1.0,
+            filter: None,
         }
     }
 }
@@ -137,6 +141,12 @@ pub struct EvalResult {
     pub sensors: Vec<SensorSpec>,
     pub prioritized: Metrics,
     pub baseline: Option<Metrics>,
+    /// The sensor filters of the runs above ("none" when unfiltered).
+    pub filter: String,
+    /// With noise: the prioritized run again with the other choice of filter (solver "unfiltered"
+    /// when the runs above were filtered, else "filtered" with the documented default, the zero-phase
+    /// low-pass at 6 Hz), and that choice's description.
+    pub filter_comparison: Option<(Metrics, String)>,
 }
 
 /// Runs `recipe` on virtual sensors read off `clip` and compares the solved motion with the clip.
@@ -176,19 +186,40 @@ pub fn evaluate(
         let scales = vec![scale; truth.skeleton.joint_count()];
         crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(|e| anyhow::anyhow!("{e}"))?
     };
-    let run = |mode: SolverMode| -> anyhow::Result<Metrics> {
-        let (postures, levels, fps, errors) = solve(&solve_skeleton, recipe, search_dirs, &rec, up, mode, options)?;
+    let run = |mode: SolverMode, filter: Option<&FilterConfig>| -> anyhow::Result<(Metrics, FilterConfig)> {
+        let (postures, levels, fps, errors, used) =
+            solve(&solve_skeleton, recipe, search_dirs, &rec, up, mode, options, filter)?;
         let (pos, rot) = world_joints(&solve_skeleton, &postures);
         let mut m = compare(&truth.skeleton, &pos, &rot, &truth_pos, &truth_rot, rate, up);
         m.solver = if mode == SolverMode::Baseline { "baseline" } else { "prioritized" }.into();
         m.levels = levels;
         m.fps = fps;
         m.recipe_errors = errors;
-        Ok(m)
+        Ok((m, used))
     };
-    let prioritized = run(SolverMode::Prioritized)?;
-    let baseline = if options.baseline { Some(run(SolverMode::Baseline)?) } else { None };
-    Ok(EvalResult { recipe: recipe.to_path_buf(), up, sensors, prioritized, baseline })
+    let (prioritized, used) = run(SolverMode::Prioritized, options.filter.as_ref())?;
+    let baseline = if options.baseline { Some(run(SolverMode::Baseline, options.filter.as_ref())?.0) } else { None };
+    let filter_comparison = if options.noise_mm > 0.0 {
+        let (other, label) = if used.is_empty() {
+            (FilterConfig::all(FilterSpec::lowpass_default()), "filtered")
+        } else {
+            (FilterConfig::all(FilterSpec::None), "unfiltered")
+        };
+        let (mut m, _) = run(SolverMode::Prioritized, Some(&other))?;
+        m.solver = label.into();
+        Some((m, other.describe()))
+    } else {
+        None
+    };
+    Ok(EvalResult {
+        recipe: recipe.to_path_buf(),
+        up,
+        sensors,
+        prioritized,
+        baseline,
+        filter: used.describe(),
+        filter_comparison,
+    })
 }
 
 /// Parses `name=Joint[@x,y,z],...` against a skeleton.
@@ -297,10 +328,12 @@ pub fn add_noise(rec: &mut Recording, sigma_m: f64, seed: u64) {
     }
 }
 
-type Solved = (Vec<Posture>, Vec<LevelShare>, f64, usize);
+type Solved = (Vec<Posture>, Vec<LevelShare>, f64, usize, FilterConfig);
 
-/// Runs a session on the recording; returns the solved postures, the level shares, frames per second
-/// and the number of recipe errors.
+/// Runs a session on the recording; returns the solved postures, the level shares, frames per second,
+/// the number of recipe errors and the sensor filters used (`filter` replaces the recipe's; the
+/// zero-phase low-pass is applied to a copy of the recording first, as `primo run` does offline).
+#[allow(clippy::too_many_arguments)]
 fn solve(
     skeleton: &Skeleton,
     recipe_path: &Path,
@@ -309,6 +342,7 @@ fn solve(
     up: UpAxis,
     solver_mode: SolverMode,
     options: &EvalOptions,
+    filter: Option<&FilterConfig>,
 ) -> anyhow::Result<Solved> {
     let recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
     let aliases = recipe.sensor_aliases().to_vec();
@@ -320,9 +354,20 @@ fn solve(
         up,
         watch: false,
         solver_mode,
+        filter: filter.cloned(),
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let used = session.filter_config().clone();
+    let filtered;
+    let rec = if used.has_lowpass() {
+        let mut copy = rec.clone();
+        used.apply_offline(&mut copy);
+        filtered = copy;
+        &filtered
+    } else {
+        rec
+    };
     let mut postures = Vec::with_capacity(rec.frame_count());
     // priority -> (frames with active tasks, frames within tolerance, largest residual, sum of the
     // per-frame largest residuals)
@@ -362,7 +407,7 @@ fn solve(
             residual_mean: sum / frames as f64,
         })
         .collect();
-    Ok((postures, levels, fps, session.errors.len()))
+    Ok((postures, levels, fps, session.errors.len(), used))
 }
 
 /// World positions and orientations of every joint on every frame: `[frame][joint]`.

@@ -24,6 +24,8 @@ pub enum Ty {
     SolverOpts,
     /// The options map of `calibrate`.
     CalibrateOpts,
+    /// The options map of `filter`.
+    FilterOpts,
     /// An array of joint names.
     Joints,
     /// A joint count or an array of joint names.
@@ -61,7 +63,7 @@ impl Ty {
             Ty::Handle => "Handle",
             Ty::Sensor => "Sensor",
             Ty::Frame => "Frame",
-            Ty::Opts | Ty::SolverOpts | Ty::CalibrateOpts | Ty::Reference => "Map",
+            Ty::Opts | Ty::SolverOpts | Ty::CalibrateOpts | Ty::FilterOpts | Ty::Reference => "Map",
             Ty::Joints | Ty::Values => "Array",
             Ty::Unit => "()",
             Ty::Recruit
@@ -89,6 +91,7 @@ impl Ty {
             Ty::Opts => "primo.Options",
             Ty::SolverOpts => "primo.SolverOptions",
             Ty::CalibrateOpts => "primo.CalibrateOptions",
+            Ty::FilterOpts => "primo.FilterOptions",
             Ty::Joints => "string[]",
             Ty::Recruit => "integer|string[]",
             Ty::Values => "number[]",
@@ -372,6 +375,17 @@ pub static FUNCTIONS: &[ApiFn] = &[
         call: |h, a| h.sensor_alias(a),
     },
     ApiFn {
+        name: "filter",
+        group: Group::Sensors,
+        params: &[
+            req("sensor", Ty::Str, "a sensor name, or \"*\" for every sensor without its own rule"),
+            req("options", Ty::FilterOpts, "kind (\"one_euro\", \"lowpass\" or \"none\") and its parameters"),
+        ],
+        ret: Ty::Unit,
+        doc: "Filters a sensor before the recipe sees it: one_euro (causal, every frame; mincutoff Hz, beta, dcutoff Hz) or lowpass (zero-phase Butterworth over the whole recording, offline runs only; cutoff Hz). primo run/eval --filter replaces these rules. See docs/filters.md.",
+        call: |h, a| h.filter_opts(a),
+    },
+    ApiFn {
         name: "device",
         group: Group::Sensors,
         params: &[req("uri", Ty::Str, "for example \"replay:walk.c3d\"")],
@@ -588,7 +602,12 @@ pub static OPTION_KEYS: &[(&str, &str, &str)] = &[
     ("tolerance", "number", "residual under which it is met, metres or radians (default 0.001)"),
     ("offset", "primo.Vec3", "controlled point in the effector's frame (position, pose, fix_position)"),
     ("goal", "primo.Vec3|primo.Quat|primo.Sensor|number[]", "initial goal"),
-    ("ramp", "number", "seconds to ramp in and out (default 0)"),
+    ("ramp", "number", "seconds to ramp in and out; ramping in, the goal slides in from the effector (default 0)"),
+    (
+        "goal_ramp",
+        "number",
+        "seconds over which a goal set again after frames without one slides in from the effector (default 0)",
+    ),
     ("max_step", "number", "largest error step per iteration (default 0.1)"),
     ("active", "boolean", "start switched on (default true)"),
     ("margin", "number", "center_of_mass support: inset of the support polygon, metres (default 0.02)"),
@@ -606,6 +625,15 @@ pub static CALIBRATE_KEYS: &[(&str, &str, &str)] = &[
     ("scale", "boolean", "also fit segment scales (default false)"),
     ("offsets", "boolean", "fit marker offsets (default true)"),
     ("rounds", "integer", "most rounds of posture, scales, offsets (default 6)"),
+];
+
+/// Keys of `filter(sensor, options)`: (key, Lua type, doc).
+pub static FILTER_KEYS: &[(&str, &str, &str)] = &[
+    ("kind", "\"one_euro\"|\"lowpass\"|\"none\"", "the filter"),
+    ("mincutoff", "number", "one_euro: cut-off at rest, Hz (default 1)"),
+    ("beta", "number", "one_euro: cut-off increase per m/s (or rad/s) of speed (default 1)"),
+    ("dcutoff", "number", "one_euro: cut-off of the speed estimate, Hz (default 1)"),
+    ("cutoff", "number", "lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)"),
 ];
 
 /// Keys of `solver(options)`: (key, Lua type, doc).
@@ -646,6 +674,7 @@ mod tests {
             "remove",
             "constraint",
             "sensor",
+            "filter",
             "solver",
             "vec3",
             "quat_axis_angle",

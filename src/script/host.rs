@@ -414,6 +414,10 @@ struct Entry {
     shadow: Option<TaskHandle>,
     real: Option<TaskHandle>,
     missing_frames: u64,
+    /// `goal_ramp` (seconds): a goal set again after frames without one blends in over this.
+    goal_ramp_s: f64,
+    /// The frame (count of frames seen) of the last committed `set_goal` with a fixed goal.
+    last_goal_frame: Option<u64>,
 }
 
 /// A sensor validity change seen by [`Host::begin_frame`].
@@ -463,6 +467,10 @@ pub struct Host {
     /// Every file the recipe loaded (the recipe first); `files_changed` tells the recipe to copy it.
     pub files: Vec<PathBuf>,
     pub files_changed: bool,
+    /// What `filter(sensor, options)` asked for.
+    pub filters: crate::filter::FilterConfig,
+    /// Frames seen by [`Host::begin_frame`] (for `goal_ramp`: did a goal skip frames?).
+    frames_seen: u64,
 }
 
 impl Host {
@@ -492,6 +500,8 @@ impl Host {
             calibration: None,
             files: vec![recipe_file],
             files_changed: true,
+            filters: crate::filter::FilterConfig::default(),
+            frames_seen: 0,
         }
     }
 
@@ -703,6 +713,7 @@ impl Host {
         let mut name = None;
         let mut changes = Vec::new();
         let mut enabled = true;
+        let mut goal_ramp_s = 0.0;
         for (key, v) in opts {
             let bad =
                 |expected: &str| HostError(format!("{func}: option {key} must be {expected}, got {}", v.describe()));
@@ -725,6 +736,15 @@ impl Host {
                 "recruit" => task.recruiting = self.recruiting(func, kind, v)?,
                 "tolerance" => task.tolerance = num().filter(|x| *x >= 0.0).ok_or_else(|| bad("a number >= 0"))?,
                 "ramp" => task.ramp_s = num().filter(|x| *x >= 0.0).ok_or_else(|| bad("a number of seconds >= 0"))?,
+                "goal_ramp" => {
+                    if !crate::tasks::blends_goal(&task.kind) {
+                        return Err(HostError(format!(
+                            "{func}: option goal_ramp does not apply to a {} constraint (it needs a point or rotation goal)",
+                            kind.name()
+                        )));
+                    }
+                    goal_ramp_s = num().filter(|x| *x >= 0.0).ok_or_else(|| bad("a number of seconds >= 0"))?;
+                }
                 "max_step" => task.max_step = num().filter(|x| *x > 0.0).ok_or_else(|| bad("a number > 0"))?,
                 "offset" => {
                     let Value::Vec3(o) = v else { return Err(bad("a vec3")) };
@@ -777,6 +797,8 @@ impl Host {
             shadow: None,
             real: None,
             missing_frames: 0,
+            goal_ramp_s,
+            last_goal_frame: None,
         });
         if let Some(n) = name {
             self.by_name.insert(n, id);
@@ -1133,6 +1155,37 @@ impl Host {
         Ok(Value::Unit)
     }
 
+    /// `filter(sensor_or_"*", #{ kind, ...parameters })`: validated now (the error points at the
+    /// call), applied by the session (see [`crate::filter`]).
+    pub fn filter_opts(&mut self, a: &Args) -> HostResult {
+        let sensor = a.str(0)?;
+        if sensor.is_empty() {
+            return Err(a.err("the sensor name is empty (use \"*\" for every sensor)"));
+        }
+        let opts = a.map(1)?;
+        let mut kind = None;
+        let mut params = Vec::new();
+        for (key, v) in opts {
+            match (key.as_str(), v) {
+                ("kind", Value::Str(k)) => kind = Some(k.clone()),
+                ("kind", other) => {
+                    return Err(a.err(format!(
+                        "option kind must be \"one_euro\", \"lowpass\" or \"none\", got {}",
+                        other.describe()
+                    )))
+                }
+                (_, v) => match v.as_f64() {
+                    Some(x) => params.push((key.clone(), x)),
+                    None => return Err(a.err(format!("option {key} must be a number, got {}", v.describe()))),
+                },
+            }
+        }
+        let kind = kind.ok_or_else(|| a.err("options need kind: \"one_euro\", \"lowpass\" or \"none\""))?;
+        let spec = crate::filter::FilterSpec::from_parts(&kind, &params).map_err(|e| a.err(e))?;
+        self.filters.set(sensor, spec);
+        Ok(Value::Unit)
+    }
+
     pub fn sensor_alias(&mut self, a: &Args) -> HostResult {
         let alias = a.str(0)?;
         let sensor = a.str(1)?;
@@ -1157,6 +1210,7 @@ impl Host {
         }
         self.frame.samples.clone_from(&frame.samples);
         self.has_frame = true;
+        self.frames_seen += 1;
         let mut events = Vec::new();
         let n = frame.names.len();
         let same_names = self.prev_names.as_ref().is_some_and(|p| Arc::ptr_eq(p, &frame.names) || **p == *frame.names);
@@ -1276,6 +1330,15 @@ impl Host {
                     }
                     if let (Some(h), Some(set)) = (entry.real, real.as_deref_mut()) {
                         apply_change(set, h, &change, missing);
+                        if let (Change::Goal(_), true) = (&change, self.has_frame) {
+                            // A goal that comes back after frames without one (the recipe computes it
+                            // from sensors that were missing) blends in from where the effector is.
+                            let skipped = entry.last_goal_frame.is_some_and(|f| self.frames_seen > f + 1);
+                            if skipped && entry.goal_ramp_s > 0.0 {
+                                set.blend_goal(h, entry.goal_ramp_s);
+                            }
+                            entry.last_goal_frame = Some(self.frames_seen);
+                        }
                     }
                     if change == Change::Remove {
                         entry.shadow = None;
@@ -1491,19 +1554,30 @@ impl Host {
 }
 
 const COMMON: [&str; 8] = ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active"];
-const COMMON_WITH_GOAL: [&str; 9] =
-    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "goal"];
+const COMMON_WITH_GOAL: [&str; 10] =
+    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "goal", "goal_ramp"];
 const COMMON_WITH_OFFSET: [&str; 9] =
     ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "offset"];
-const COMMON_WITH_OFFSET_GOAL: [&str; 10] =
-    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "offset", "goal"];
-const COM_POINT: [&str; 10] =
-    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "goal", "horizontal"];
+const COMMON_WITH_OFFSET_GOAL: [&str; 11] =
+    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "offset", "goal", "goal_ramp"];
+const COM_POINT: [&str; 11] = [
+    "name",
+    "priority",
+    "weight",
+    "recruit",
+    "tolerance",
+    "ramp",
+    "max_step",
+    "active",
+    "goal",
+    "horizontal",
+    "goal_ramp",
+];
 const COM_SUPPORT: [&str; 9] =
     ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "margin"];
 const POSTURE_OPTS: [&str; 4] = ["name", "recruit", "ramp", "active"];
 /// Every option key of the creation functions (for the editor definitions).
-pub const ALL_OPTIONS: [&str; 12] = [
+pub const ALL_OPTIONS: [&str; 13] = [
     "name",
     "priority",
     "weight",
@@ -1516,6 +1590,7 @@ pub const ALL_OPTIONS: [&str; 12] = [
     "active",
     "margin",
     "horizontal",
+    "goal_ramp",
 ];
 pub const SOLVER_OPTS: [&str; 5] = ["mode", "iterations", "tolerance", "damping", "budget_us"];
 /// Keys of `calibrate(options)`.

@@ -21,6 +21,7 @@
 //! | solver | `solver(#{ mode, iterations, tolerance, damping, budget_us })` |
 //! | math | `vec3`, `quat`, `quat_axis_angle`, `lerp`, `dot`, `cross`, `normalize`, `length`, `distance`, `rotate`, `inverse`, `deg`, `rad`; `+ - *` on vectors, `q * v` rotates |
 //! | other | `log(msg)` (and `print`), `osc_send(address, values)`, `device(uri)`, `sensor_alias(alias, sensor)` |
+//! | filters | `filter(sensor_or_"*", #{ kind: "one_euro" \| "lowpass" \| "none", ... })` (see [`crate::filter`]) |
 //!
 //! In Lua, vectors and rotations are tables (`v.x`, `q.w`) carrying primo's metatables, so their
 //! arithmetic runs in Lua without crossing into Rust; rotations and printing still go through Rust so
@@ -327,6 +328,7 @@ pub struct Recipe {
     devices: Vec<String>,
     aliases: Vec<(String, String)>,
     calibration: Option<RecipeCalibration>,
+    filters: crate::filter::FilterConfig,
     installed: bool,
     /// What a reload needs to load the recipe again the same way.
     pub(crate) search_dirs: Vec<PathBuf>,
@@ -406,6 +408,7 @@ impl Recipe {
             devices: Vec::new(),
             aliases: Vec::new(),
             calibration: None,
+            filters: crate::filter::FilterConfig::default(),
             installed: false,
             search_dirs: search_dirs.to_vec(),
             limits: limits.clone(),
@@ -432,6 +435,9 @@ impl Recipe {
         }
         if self.calibration != h.calibration {
             self.calibration.clone_from(&h.calibration);
+        }
+        if self.filters != h.filters {
+            self.filters.clone_from(&h.filters);
         }
     }
 
@@ -479,6 +485,10 @@ impl Recipe {
         result
     }
 
+    /// Sensor filters from `filter(...)` calls (empty: none).
+    pub fn filters(&self) -> &crate::filter::FilterConfig {
+        &self.filters
+    }
     /// Solver settings from `solver(...)` calls.
     pub fn solver_options(&self) -> &RecipeSolverOptions {
         &self.solver_options
@@ -534,6 +544,9 @@ impl Recipe {
         }
         if !solver.is_empty() {
             out.push_str(&format!("solver: {}\n", solver.join(", ")));
+        }
+        if !self.filters.is_empty() {
+            out.push_str(&format!("filters: {}\n", self.filters.describe()));
         }
         out.push_str(&h.describe(if self.installed { Some(tasks) } else { None }));
         if !self.devices.is_empty() {

@@ -1,12 +1,14 @@
 //! The frame loop: one sensor frame in, one solved posture out to every sink.
 //!
 //! One frame of a session (see `ARCHITECTURE.md`): reload the recipe if its files changed (at the
-//! frame boundary, keeping the posture), run the recipe's per-frame callback (which updates goals
+//! frame boundary, keeping the posture), filter the sensors (the One Euro rules of the recipe's
+//! `filter(...)` calls or of `--filter`; see [`crate::filter`]), run the recipe's per-frame callback (which updates goals
 //! bound to sensors and applies its queued commands), advance the activation ramps, solve (offline:
 //! until converged, stable or the iteration cap; online: a fixed iteration or time budget), and hand
 //! the posture and the solve report to every sink. A recipe error never stops the session: the error
 //! is kept for display, the last good goals stay, and the frame is solved.
 
+use crate::filter::{FilterConfig, OneEuroBank};
 use crate::frame::SensorFrame;
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
@@ -38,6 +40,8 @@ pub struct SessionOptions {
     /// Watch the recipe's files and hot-reload them.
     pub watch: bool,
     pub solver_mode: SolverMode,
+    /// Sensor filters that replace the recipe's `filter(...)` rules (`--filter`); `None` keeps them.
+    pub filter: Option<FilterConfig>,
 }
 
 impl Default for SessionOptions {
@@ -48,6 +52,7 @@ impl Default for SessionOptions {
             up: UpAxis::Z,
             watch: false,
             solver_mode: SolverMode::Prioritized,
+            filter: None,
         }
     }
 }
@@ -89,6 +94,9 @@ pub struct Session {
     osc: Option<crate::devices::osc::RecipeOscSender>,
     /// `osc_send` messages that had no target.
     pub osc_unsent: u64,
+    /// The One Euro filters of the sensors, and the filtered copy of the frame they write.
+    one_euro: OneEuroBank,
+    filtered: Option<SensorFrame>,
 }
 
 impl Session {
@@ -120,8 +128,11 @@ impl Session {
             calibrated_markers: None,
             osc: None,
             osc_unsent: 0,
+            one_euro: OneEuroBank::default(),
+            filtered: None,
         };
         s.refresh_params();
+        s.refresh_filters();
         Ok(s)
     }
 
@@ -142,6 +153,29 @@ impl Session {
 
     pub fn sinks(&self) -> impl Iterator<Item = &dyn Sink> {
         self.sinks.iter().map(|s| s.as_ref())
+    }
+
+    /// The sensor filters in force: `--filter` when given, else the recipe's `filter(...)` rules.
+    /// Offline callers apply its `lowpass` rules to the recording before the first frame
+    /// ([`FilterConfig::apply_offline`]); the session applies its `one_euro` rules to every frame.
+    pub fn filter_config(&self) -> &FilterConfig {
+        self.options.filter.as_ref().unwrap_or_else(|| self.recipe.current().filters())
+    }
+
+    /// Rebuilds the One Euro bank when the rules changed (start, hot reload).
+    fn refresh_filters(&mut self) {
+        let config = self.filter_config().clone();
+        if *self.one_euro.config() == config && self.frames > 0 {
+            return;
+        }
+        if matches!(self.options.mode, Mode::Online { .. }) && config.has_lowpass() {
+            self.messages.push(
+                "filter: a lowpass rule needs the whole recording; this online session leaves those sensors \
+                 unfiltered (use kind one_euro online)"
+                    .into(),
+            );
+        }
+        self.one_euro = OneEuroBank::new(config);
     }
 
     /// The solver parameters for this frame: the session's mode, then the recipe's `solver(...)`.
@@ -183,6 +217,7 @@ impl Session {
             ReloadOutcome::Reloaded(generation) => {
                 self.messages.push(format!("recipe reloaded (generation {generation})"));
                 self.refresh_params();
+                self.refresh_filters();
                 if let Some(markers) = &self.calibrated_markers {
                     crate::calibrate::apply_offsets(self.recipe.current(), &mut self.tasks, markers);
                 }
@@ -190,8 +225,22 @@ impl Session {
             ReloadOutcome::Failed(e) => self.push_error(format!("{e} (keeping the last good recipe)")),
         }
         let t1 = Instant::now();
+        let frame: &SensorFrame = if self.one_euro.is_empty() {
+            frame
+        } else {
+            // Filtered into a reused copy: the caller's frame stays the raw data.
+            let copy = match &mut self.filtered {
+                Some(copy) => {
+                    copy.clone_from(frame);
+                    copy
+                }
+                None => self.filtered.insert(frame.clone()),
+            };
+            self.one_euro.apply(copy);
+            copy
+        };
         if let Err(e) = self.recipe.current_mut().on_frame(frame, &mut self.tasks, &self.skeleton) {
-            self.push_error(e.to_string());
+            push_bounded(&mut self.errors, e.to_string());
         }
         let dt = match self.last_time_s {
             Some(t) if frame.time_s > t => frame.time_s - t,
@@ -252,10 +301,7 @@ impl Session {
     }
 
     fn push_error(&mut self, e: String) {
-        if self.errors.len() >= 100 {
-            self.errors.remove(0);
-        }
-        self.errors.push(e);
+        push_bounded(&mut self.errors, e);
     }
 
     /// Applies a calibration before the first solved frame: the subject skeleton replaces the
@@ -291,6 +337,14 @@ impl Session {
         }
         Ok(())
     }
+}
+
+/// Keeps the newest 100 recipe errors.
+fn push_bounded(errors: &mut Vec<String>, e: String) {
+    if errors.len() >= 100 {
+        errors.remove(0);
+    }
+    errors.push(e);
 }
 
 /// Turns the root so that the skeleton's up axis points along the world's, by solving an orientation
