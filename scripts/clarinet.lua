@@ -9,9 +9,9 @@ local p = primo
 feet.fix_feet(1)
 
 -- 2. Hands on the instrument and head orientation (goals from on_frame).
-p.position("l_wrist", { name = "lhand", priority = 2 })
-p.position("r_wrist", { name = "rhand", priority = 2 })
-p.orientation("skullbase", { name = "head_orientation", priority = 2, tolerance = 0.01 })
+p.position("l_wrist", { name = "lhand", priority = 2, goal_ramp = 0.2 })
+p.position("r_wrist", { name = "rhand", priority = 2, goal_ramp = 0.2 })
+p.orientation("skullbase", { name = "head_orientation", priority = 2, tolerance = 0.01, goal_ramp = 0.2 })
 
 -- 3. Balance.
 local support = { "l_heel", "r_heel", "l_toe_tip", "r_toe_tip" }

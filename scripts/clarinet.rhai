@@ -20,10 +20,12 @@ import "lib/feet" as feet;
 // 1. Feet (named "lfoot" and "rfoot" by the shared library).
 feet::fix_feet(1);
 
-// 2. Hands and head orientation. Their goals are computed from the instrument in on_frame.
-position("l_wrist", #{ name: "lhand", priority: 2 });
-position("r_wrist", #{ name: "rhand", priority: 2 });
-orientation("skullbase", #{ name: "head_orientation", priority: 2, tolerance: 0.01 });
+// 2. Hands and head orientation. Their goals are computed from the instrument in on_frame; while a
+//    clarinet marker is occluded they keep their last values, and when it returns the new goals slide
+//    in over 0.2 s (goal_ramp) instead of jumping.
+position("l_wrist", #{ name: "lhand", priority: 2, goal_ramp: 0.2 });
+position("r_wrist", #{ name: "rhand", priority: 2, goal_ramp: 0.2 });
+orientation("skullbase", #{ name: "head_orientation", priority: 2, tolerance: 0.01, goal_ramp: 0.2 });
 
 // 3. Balance: the centre of mass over the support polygon of the feet, 2 cm inside its edge: heels
 //    and toe tips on the default humanoid; on imported skeletons, which have no heel joint (CMU, game

@@ -74,7 +74,7 @@
 ---@class primo.FilterOptions
 ---@field kind? "one_euro"|"lowpass"|"none" the filter
 ---@field mincutoff? number one_euro: cut-off at rest, Hz (default 1)
----@field beta? number one_euro: cut-off increase per m/s (or rad/s) of speed (default 1)
+---@field beta? number one_euro: cut-off increase per m/s (or rad/s) of speed, Hz (default 20)
 ---@field dcutoff? number one_euro: cut-off of the speed estimate, Hz (default 1)
 ---@field cutoff? number lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)
 

@@ -62,7 +62,7 @@ pub enum FilterSpec {
 
 /// Defaults of the One Euro filter (see `docs/filters.md` for the measurements behind them).
 pub const ONE_EURO_MIN_CUTOFF_HZ: f64 = 1.0;
-pub const ONE_EURO_BETA: f64 = 1.0;
+pub const ONE_EURO_BETA: f64 = 20.0;
 pub const ONE_EURO_D_CUTOFF_HZ: f64 = 1.0;
 /// Default cut-off of the zero-phase low-pass: 6 Hz, the usual choice for whole-body marker
 /// trajectories (Winter 2009), confirmed by the grid in `docs/filters.md`.

@@ -631,7 +631,7 @@ pub static CALIBRATE_KEYS: &[(&str, &str, &str)] = &[
 pub static FILTER_KEYS: &[(&str, &str, &str)] = &[
     ("kind", "\"one_euro\"|\"lowpass\"|\"none\"", "the filter"),
     ("mincutoff", "number", "one_euro: cut-off at rest, Hz (default 1)"),
-    ("beta", "number", "one_euro: cut-off increase per m/s (or rad/s) of speed (default 1)"),
+    ("beta", "number", "one_euro: cut-off increase per m/s (or rad/s) of speed, Hz (default 20)"),
     ("dcutoff", "number", "one_euro: cut-off of the speed estimate, Hz (default 1)"),
     ("cutoff", "number", "lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)"),
 ];
