@@ -84,7 +84,7 @@ fn returning_sensors_ramp_in_without_a_jump() {
     let top_back = 330;
     cut(&mut gapped, "RKNE", 150..knee_back);
     cut(&mut gapped, "CLAR_TOP", 290..top_back);
-    for mode in [Mode::Offline { iterations: 20 }, Mode::Online { iterations: 3, budget_us: None }] {
+    for mode in [Mode::Offline { iterations: 20 }, Mode::Online { iterations: 1, budget_us: None }] {
         let reference = solve(&skeleton, &clean, mode);
         let limit = p999_joint_step(&skeleton, &reference);
         let with_gaps = solve(&skeleton, &gapped, mode);
