@@ -760,3 +760,49 @@ fn project_rows(rows3: &[f64], n: usize, dirs: &[DVec3], out: &mut [f64]) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_returning_task_blends_its_goal_in_from_the_effector() {
+        let mut tasks = TaskSet::new();
+        let goal = DVec3::new(0.1, 0.0, 1.0);
+        let h = tasks.insert(Task::new(TaskKind::position(3, DVec3::ZERO, goal)).with_ramp(0.2));
+        // Lost: ramps out, no blend.
+        tasks.get_mut(h).expect("task").goal_missing = true;
+        for _ in 0..30 {
+            tasks.advance_ramps(0.01);
+        }
+        assert_eq!(tasks.get(h).map(|t| (t.activation, t.blend.is_none())), Some((0.0, true)));
+        // Back: the first frame starts a blend at 1 - 0.01 / 0.2 of the offset.
+        tasks.get_mut(h).expect("task").goal_missing = false;
+        tasks.advance_ramps(0.01);
+        let t = tasks.get_mut(h).expect("task");
+        let b = t.blend.as_mut().expect("a blend starts on re-entry");
+        assert!((b.weight() - 0.95).abs() < 1e-12);
+        let effector = DVec3::new(0.0, 0.0, 1.0);
+        let aimed = b.point_goal(goal, effector);
+        assert!((aimed - (effector + (goal - effector) * 0.05)).length() < 1e-12, "{aimed}");
+        b.captured = true;
+        // The offset is kept while the goal moves on: the sensor is followed.
+        let moved = goal + DVec3::new(0.0, 0.02, 0.0);
+        assert!((b.point_goal(moved, DVec3::ZERO) - (aimed + DVec3::new(0.0, 0.02, 0.0))).length() < 1e-12);
+        for _ in 0..19 {
+            tasks.advance_ramps(0.01);
+        }
+        assert!(tasks.get(h).is_some_and(|t| t.blend.is_none() && t.activation == 1.0), "blend over after 0.2 s");
+    }
+
+    #[test]
+    fn a_rotation_blend_starts_at_the_effector_orientation() {
+        let mut b = GoalBlend::new(0.2);
+        let goal = DQuat::from_rotation_z(1.0);
+        let effector = DQuat::from_rotation_x(0.5);
+        assert!(b.rotation_goal(goal, effector).dot(effector).abs() > 1.0 - 1e-12);
+        b.captured = true;
+        b.elapsed_s = 0.2;
+        assert!(b.rotation_goal(goal, effector).dot(goal).abs() > 1.0 - 1e-12);
+    }
+}
