@@ -28,13 +28,19 @@ impl Posture {
     pub fn joint_values<'a>(&'a self, skeleton: &Skeleton, joint: usize) -> &'a [f64] {
         &self.q[skeleton.dof_range(joint)]
     }
-    /// `q += dq`. Every degree of freedom of primo is a scalar (Euler-style chains of one-axis
-    /// rotations), so integration is a plain sum; the function exists so that a future spherical joint
-    /// has one place to change.
+    /// `q += dq`, a step in posture values (the coordinates of
+    /// [`crate::kinematics::Coordinates::Values`]).
     pub fn integrate(&mut self, dq: &[f64]) {
         for (q, d) in self.q.iter_mut().zip(dq) {
             *q += d;
         }
+    }
+    /// Applies a step in the solver's increments
+    /// ([`crate::kinematics::Coordinates::Increments`]): `q + dq` on every dof except the rotations
+    /// of ball joints, which turn by the local rotation vector `dq` and are read back as the Euler
+    /// angles nearest their previous values (see [`crate::kinematics::ball`]).
+    pub fn integrate_on(&mut self, skeleton: &Skeleton, dq: &[f64]) {
+        crate::kinematics::ball::integrate(skeleton, &mut self.q, dq);
     }
     /// Moves every value inside its limits; returns how many were moved.
     pub fn clamp_to_limits(&mut self, skeleton: &Skeleton) -> usize {

@@ -8,6 +8,12 @@
 //! Jacobian is the mass-weighted sum of the segment centre-of-mass Jacobians, computed in one pass from
 //! subtree sums (`sum m_s (a x (c_s - o)) = a x (sum m_s c_s - (sum m_s) o)`).
 //!
+//! Jacobians come in two [`Coordinates`]: with respect to the posture values themselves (step with
+//! `q + dq`), or with respect to the solver's increments, where the three rotation dofs of a ball
+//! joint are a rotation vector about the joint's axes after all three rotations (step with
+//! [`ball::integrate`]): those columns never become parallel, so the solver has no gimbal lock (see
+//! [`ball`]).
+//!
 //! ```
 //! use primo::{skeleton::{Skeleton, JointSpec, Dof}, Posture, kinematics::{FkBuffer, forward_kinematics}};
 //! use glam::DVec3;
@@ -22,6 +28,7 @@
 //! assert!((fk.joint_position(1) - DVec3::Y).length() < 1e-12);
 //! ```
 
+pub mod ball;
 pub mod trig;
 
 use crate::posture::Posture;
@@ -54,6 +61,9 @@ pub struct FkBuffer {
     pub world_from_joint: Vec<Transform>,
     /// World axis of each degree of freedom (unit).
     pub dof_axis_world: Vec<DVec3>,
+    /// World axis of each degree of freedom's solver increment (unit): the same as `dof_axis_world`
+    /// except on ball joints, where it is the joint's axis after all three rotations (see [`ball`]).
+    pub increment_axis_world: Vec<DVec3>,
     /// World point each rotation acts about (the joint frame origin when the dof acts).
     pub dof_origin_world: Vec<DVec3>,
     /// World centre of mass of each joint's segment.
@@ -76,6 +86,7 @@ impl FkBuffer {
         FkBuffer {
             world_from_joint: vec![Transform::IDENTITY; nj],
             dof_axis_world: vec![DVec3::ZERO; nd],
+            increment_axis_world: vec![DVec3::ZERO; nd],
             dof_origin_world: vec![DVec3::ZERO; nd],
             segment_com_world: vec![DVec3::ZERO; nj],
             subtree_mass_kg: vec![0.0; nj],
@@ -127,6 +138,7 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
             let i = start + k;
             let axis_world = t.rotation * dof.axis;
             fk.dof_axis_world[i] = axis_world;
+            fk.increment_axis_world[i] = axis_world;
             fk.dof_origin_world[i] = t.translation;
             let value = q.get(i).copied().unwrap_or(0.0);
             match dof.kind {
@@ -134,6 +146,12 @@ pub fn forward_kinematics(skeleton: &Skeleton, posture: &Posture, fk: &mut FkBuf
                     t.rotation = rotate_about_local_axis(t.rotation, dof.axis, value, fk.dof_sin[i], fk.dof_cos[i])
                 }
                 DofKind::Translation => t.translation += axis_world * value,
+            }
+        }
+        if let Some(first) = ball::ball_first_dof(joint) {
+            // Translations after the rotations leave the rotation as it was after the third one.
+            for k in first..first + 3 {
+                fk.increment_axis_world[start + k] = t.rotation * joint.dofs[k].axis;
             }
         }
         fk.world_from_joint[j] = t;
@@ -185,8 +203,28 @@ fn allowed(mask: DofMask, i: usize) -> bool {
     }
 }
 
+/// What a Jacobian's columns differentiate with respect to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coordinates {
+    /// The posture values: a step `dq` is applied as `q + dq`.
+    Values,
+    /// The solver's increments: ball joints' rotation dofs are a local rotation vector (see
+    /// [`ball`]); a step is applied with [`ball::integrate`] (`Posture::integrate_on`).
+    Increments,
+}
+
+impl Coordinates {
+    #[inline]
+    fn rotation_axes(self, fk: &FkBuffer) -> &[DVec3] {
+        match self {
+            Coordinates::Values => &fk.dof_axis_world,
+            Coordinates::Increments => &fk.increment_axis_world,
+        }
+    }
+}
+
 /// Fills `rows` (3 rows of `n = skeleton.dof_count()` values, row-major) with the Jacobian of the
-/// world point `point_world`, rigidly attached to `joint`, with respect to every degree of freedom.
+/// world point `point_world`, rigidly attached to `joint`, with respect to every posture value.
 pub fn point_jacobian(
     skeleton: &Skeleton,
     fk: &FkBuffer,
@@ -195,31 +233,66 @@ pub fn point_jacobian(
     mask: DofMask,
     rows: &mut [f64],
 ) {
+    point_jacobian_in(Coordinates::Values, skeleton, fk, joint, point_world, mask, rows);
+}
+
+/// [`point_jacobian`] in the given coordinates.
+pub fn point_jacobian_in(
+    coordinates: Coordinates,
+    skeleton: &Skeleton,
+    fk: &FkBuffer,
+    joint: usize,
+    point_world: DVec3,
+    mask: DofMask,
+    rows: &mut [f64],
+) {
+    let axes = coordinates.rotation_axes(fk);
     let chain = std::iter::successors(Some(joint), |&k| skeleton.joint(k).parent);
     write_columns(skeleton, chain, mask, rows, |_, i, dof| match dof.kind {
-        DofKind::Rotation => Some(fk.dof_axis_world[i].cross(point_world - fk.dof_origin_world[i])),
+        DofKind::Rotation => Some(axes[i].cross(point_world - fk.dof_origin_world[i])),
         DofKind::Translation => Some(fk.dof_axis_world[i]),
     });
 }
 
 /// Fills 3 rows with the angular-velocity Jacobian of `joint`'s frame (world axes): the frame turns by
-/// `J dq` (a rotation vector, radians) for a small step `dq`.
+/// `J dq` (a rotation vector, radians) for a small step `dq` of the posture values.
 pub fn orientation_jacobian(skeleton: &Skeleton, fk: &FkBuffer, joint: usize, mask: DofMask, rows: &mut [f64]) {
+    orientation_jacobian_in(Coordinates::Values, skeleton, fk, joint, mask, rows);
+}
+
+/// [`orientation_jacobian`] in the given coordinates.
+pub fn orientation_jacobian_in(
+    coordinates: Coordinates,
+    skeleton: &Skeleton,
+    fk: &FkBuffer,
+    joint: usize,
+    mask: DofMask,
+    rows: &mut [f64],
+) {
+    let axes = coordinates.rotation_axes(fk);
     let chain = std::iter::successors(Some(joint), |&k| skeleton.joint(k).parent);
-    write_columns(skeleton, chain, mask, rows, |_, i, dof| {
-        (dof.kind == DofKind::Rotation).then(|| fk.dof_axis_world[i])
-    });
+    write_columns(skeleton, chain, mask, rows, |_, i, dof| (dof.kind == DofKind::Rotation).then(|| axes[i]));
 }
 
 /// Fills 3 rows with the Jacobian of the whole-body centre of mass (world, metres per unit of q).
 pub fn com_jacobian(skeleton: &Skeleton, fk: &FkBuffer, mask: DofMask, rows: &mut [f64]) {
+    com_jacobian_in(Coordinates::Values, skeleton, fk, mask, rows);
+}
+
+/// [`com_jacobian`] in the given coordinates.
+pub fn com_jacobian_in(coordinates: Coordinates, skeleton: &Skeleton, fk: &FkBuffer, mask: DofMask, rows: &mut [f64]) {
     let total = fk.subtree_mass_kg.first().copied().unwrap_or(0.0);
     if total <= 0.0 {
         rows[..3 * skeleton.dof_count()].fill(0.0);
         return;
     }
+    let axes = coordinates.rotation_axes(fk);
     write_columns(skeleton, 0..skeleton.joint_count(), mask, rows, |j, i, dof| {
-        let (m, a) = (fk.subtree_mass_kg[j], fk.dof_axis_world[i]);
+        let a = match dof.kind {
+            DofKind::Rotation => axes[i],
+            DofKind::Translation => fk.dof_axis_world[i],
+        };
+        let m = fk.subtree_mass_kg[j];
         Some(match dof.kind {
             DofKind::Rotation => a.cross(fk.subtree_mass_moment[j] - fk.dof_origin_world[i] * m) / total,
             DofKind::Translation => a * (m / total),
@@ -311,6 +384,20 @@ mod tests {
             JointSpec::child("leg", "root", DVec3::new(0.1, 0.0, -0.1))
                 .with_dofs(vec![Dof::rot_x(None), Dof::translation(DVec3::Z, None)])
                 .with_mass(8.0, DVec3::new(0.0, 0.0, -0.2)),
+            // A ball joint with a left-handed triple of general axes, a rest rotation and a
+            // translation after its rotations.
+            JointSpec::child("head", "spine", DVec3::new(0.0, 0.05, 0.5))
+                .with_rest_rotation(DQuat::from_rotation_x(-0.4))
+                .with_dofs({
+                    let turn = DQuat::from_euler(glam::EulerRot::ZXY, 0.2, 0.5, -0.3);
+                    vec![
+                        Dof::rotation(turn * DVec3::Y, None),
+                        Dof::rotation(turn * DVec3::X, None),
+                        Dof::rotation(turn * DVec3::Z, None),
+                        Dof::translation(DVec3::Z, None),
+                    ]
+                })
+                .with_mass(4.0, DVec3::new(0.0, 0.02, 0.1)),
         ])
         .unwrap()
     }
@@ -326,11 +413,25 @@ mod tests {
         Posture { q }
     }
 
+    /// The posture `p` moved by `h` along coordinate `i`: `q + h e_i` for posture values, the
+    /// integration of the increment for the solver's increments.
+    fn perturbed(skel: &Skeleton, p: &Posture, coordinates: Coordinates, i: usize, h: f64) -> Posture {
+        let mut out = p.clone();
+        let mut dq = vec![0.0; p.q.len()];
+        dq[i] = h;
+        match coordinates {
+            Coordinates::Values => out.q[i] += h,
+            Coordinates::Increments => ball::integrate(skel, &mut out.q, &dq),
+        }
+        out
+    }
+
     fn fd_check(
         f: impl Fn(&Posture, &FkBuffer) -> DVec3,
         jac: impl Fn(&FkBuffer, &mut [f64]),
         skel: &Skeleton,
         seed: u64,
+        coordinates: Coordinates,
     ) {
         let n = skel.dof_count();
         let p = random_posture(n, seed);
@@ -340,12 +441,10 @@ mod tests {
         jac(&fk, &mut rows);
         let h = 1e-6;
         for i in 0..n {
-            let mut pp = p.clone();
-            pp.q[i] += h;
+            let pp = perturbed(skel, &p, coordinates, i, h);
             let mut fkp = FkBuffer::new(skel);
             forward_kinematics(skel, &pp, &mut fkp);
-            let mut pm = p.clone();
-            pm.q[i] -= h;
+            let pm = perturbed(skel, &p, coordinates, i, -h);
             let mut fkm = FkBuffer::new(skel);
             forward_kinematics(skel, &pm, &mut fkm);
             let d = (f(&pp, &fkp) - f(&pm, &fkm)) / (2.0 * h);
@@ -356,18 +455,25 @@ mod tests {
         }
     }
 
+    const BOTH: [Coordinates; 2] = [Coordinates::Values, Coordinates::Increments];
+
     #[test]
     fn point_jacobian_matches_finite_differences() {
         let skel = test_skeleton();
         let local = DVec3::new(0.03, -0.02, 0.01);
-        for seed in 0..20 {
-            for joint in 0..skel.joint_count() {
-                fd_check(
-                    |_, fk| fk.point_world(joint, local),
-                    |fk, rows| point_jacobian(&skel, fk, joint, fk.point_world(joint, local), None, rows),
-                    &skel,
-                    seed,
-                );
+        for coordinates in BOTH {
+            for seed in 0..20 {
+                for joint in 0..skel.joint_count() {
+                    fd_check(
+                        |_, fk| fk.point_world(joint, local),
+                        |fk, rows| {
+                            point_jacobian_in(coordinates, &skel, fk, joint, fk.point_world(joint, local), None, rows)
+                        },
+                        &skel,
+                        seed,
+                        coordinates,
+                    );
+                }
             }
         }
     }
@@ -375,26 +481,53 @@ mod tests {
     #[test]
     fn com_jacobian_matches_finite_differences() {
         let skel = test_skeleton();
-        for seed in 0..20 {
-            fd_check(|_, fk| fk.com_world, |fk, rows| com_jacobian(&skel, fk, None, rows), &skel, seed);
+        for coordinates in BOTH {
+            for seed in 0..20 {
+                fd_check(
+                    |_, fk| fk.com_world,
+                    |fk, rows| com_jacobian_in(coordinates, &skel, fk, None, rows),
+                    &skel,
+                    seed,
+                    coordinates,
+                );
+            }
+        }
+    }
+
+    /// The increment columns of a ball joint are orthonormal in every posture, including the Euler
+    /// singularity, where two of the value columns coincide.
+    #[test]
+    fn ball_joint_increment_columns_are_orthonormal_at_the_singularity() {
+        let skel = test_skeleton();
+        let mut p = random_posture(skel.dof_count(), 4);
+        p.q[4] = std::f64::consts::FRAC_PI_2; // the root's middle rotation (Rx of Rz Rx Ry)
+        let mut fk = FkBuffer::new(&skel);
+        forward_kinematics(&skel, &p, &mut fk);
+        let value = [fk.dof_axis_world[3], fk.dof_axis_world[5]];
+        assert!(value[0].cross(value[1]).length() < 1e-12, "the Euler columns are parallel here");
+        let a = &fk.increment_axis_world[3..6];
+        for i in 0..3 {
+            for k in 0..3 {
+                let expected = if i == k { 1.0 } else { 0.0 };
+                assert!((a[i].dot(a[k]) - expected).abs() < 1e-12);
+            }
         }
     }
 
     #[test]
     fn orientation_jacobian_matches_finite_differences() {
         let skel = test_skeleton();
-        for seed in 0..20 {
+        for (coordinates, seed) in BOTH.into_iter().flat_map(|c| (0..20).map(move |s| (c, s))) {
             let n = skel.dof_count();
             let p = random_posture(n, seed);
             let mut fk = FkBuffer::new(&skel);
             forward_kinematics(&skel, &p, &mut fk);
             for joint in 0..skel.joint_count() {
                 let mut rows = vec![0.0; 3 * n];
-                orientation_jacobian(&skel, &fk, joint, None, &mut rows);
+                orientation_jacobian_in(coordinates, &skel, &fk, joint, None, &mut rows);
                 let r0 = fk.world_from_joint[joint].quat();
                 for i in 0..n {
-                    let mut pp = p.clone();
-                    pp.q[i] += 1e-6;
+                    let pp = perturbed(&skel, &p, coordinates, i, 1e-6);
                     let mut fkp = FkBuffer::new(&skel);
                     forward_kinematics(&skel, &pp, &mut fkp);
                     let w = rotation_error(r0, fkp.world_from_joint[joint].quat()) / 1e-6;

@@ -9,6 +9,7 @@
 
 use super::priority::{Damping, PrioritySolver, StepParams};
 use super::stack::TaskStack;
+use crate::kinematics::ball::{self, BallDofs};
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
@@ -167,7 +168,14 @@ pub struct Solver {
     stack: TaskStack,
     step: PrioritySolver,
     order: Vec<Entry>,
-    order_revision: Option<(u64, usize)>,
+    /// The task set's revision, the dof count and the skeleton's id the order, masks, limits and
+    /// ball joints were prepared for.
+    order_revision: Option<(u64, usize, u64)>,
+    /// The skeleton's ball joints: their steps are local rotation increments (see
+    /// [`crate::kinematics::ball`]), integrated after each step.
+    balls: Vec<BallDofs>,
+    /// `in_ball[i]`: dof `i` is a rotation of a ball joint.
+    in_ball: Vec<bool>,
     scope: Vec<bool>,
     scope_request: Option<Vec<usize>>,
     lo: Vec<f64>,
@@ -247,8 +255,14 @@ impl Solver {
             self.fk_key.skeleton = None;
             self.order_revision = None;
         }
-        if self.order_revision == Some((tasks.revision(), n)) {
+        if self.order_revision == Some((tasks.revision(), n, skeleton.id())) {
             return;
+        }
+        self.balls = ball::ball_joints(skeleton);
+        self.in_ball.clear();
+        self.in_ball.resize(n, false);
+        for b in &self.balls {
+            self.in_ball[b.start..b.start + 3].fill(true);
         }
         self.scope.clear();
         match &self.scope_request {
@@ -279,7 +293,7 @@ impl Solver {
         }
         // Stable order: by priority, then by insertion (slot) order, so identical inputs give identical results.
         self.order.sort_by_key(|e| (e.priority, e.handle.to_bits() & 0xffff_ffff));
-        self.order_revision = Some((tasks.revision(), n));
+        self.order_revision = Some((tasks.revision(), n, skeleton.id()));
     }
 
     /// Solves one frame in place and returns the report.
@@ -438,6 +452,9 @@ impl Solver {
                     self.q_next[i] = (posture.q[i] + self.dq[i]).clamp(self.lo[i], self.hi[i]);
                 }
             }
+            // The step of a ball joint is a rotation vector, not a change of its Euler angles (which
+            // have no limits, so the step above left them at q + dq).
+            ball::integrate_ball_dofs(&self.balls, &posture.q, &self.dq, &mut self.q_next);
             posture.q.copy_from_slice(&self.q_next);
             self.fk_current = false;
             verified = false;
@@ -561,9 +578,23 @@ impl Solver {
                 }
                 let g = gain * task.activation;
                 for i in 0..n {
-                    if entry.mask[i] {
+                    if entry.mask[i] && !self.in_ball[i] {
                         let r = reference.get(i).copied().unwrap_or(posture.q[i]);
                         self.posture_dq[i] += g * (r - posture.q[i]);
+                    }
+                }
+                // A ball joint moves by local increments, so it is attracted along the rotation
+                // that takes it to the reference (a difference of Euler angles is no such step near
+                // the singularity, nor across the +-pi seam).
+                for b in &self.balls {
+                    let i = b.start;
+                    let q = [posture.q[i], posture.q[i + 1], posture.q[i + 2]];
+                    let r = [0, 1, 2].map(|k| reference.get(i + k).copied().unwrap_or(q[k]));
+                    let d = ball::ball_difference(&b.axes, q, r);
+                    for (k, dk) in d.iter().enumerate() {
+                        if entry.mask[i + k] {
+                            self.posture_dq[i + k] += g * dk;
+                        }
                     }
                 }
                 continue;

@@ -31,8 +31,9 @@
 //! ```
 
 pub mod support;
+pub mod upright;
 
-use crate::kinematics::{self, FkBuffer};
+use crate::kinematics::{self, ball, Coordinates, FkBuffer};
 use crate::skeleton::{Skeleton, UpAxis};
 use crate::solver::TaskStack;
 use glam::{DQuat, DVec3};
@@ -97,6 +98,12 @@ pub enum TaskKind {
         local_axis: DVec3,
         target_m: DVec3,
     },
+    /// A unit axis of the effector's frame along the world up, the heading free (2 rows: the tilt
+    /// about the two floor axes; see [`upright`]).
+    Upright {
+        effector: usize,
+        local_axis: DVec3,
+    },
     /// Each degree of freedom of the joint at a target value.
     JointTarget {
         joint: usize,
@@ -121,7 +128,8 @@ impl TaskKind {
             | TaskKind::Orientation { effector, .. }
             | TaskKind::Pose { effector, .. }
             | TaskKind::FixPosition { effector, .. }
-            | TaskKind::LookAt { effector, .. } => Some(*effector),
+            | TaskKind::LookAt { effector, .. }
+            | TaskKind::Upright { effector, .. } => Some(*effector),
             TaskKind::JointTarget { joint, .. } => Some(*joint),
             TaskKind::CenterOfMass(_) | TaskKind::Posture { .. } => None,
         }
@@ -135,6 +143,7 @@ impl TaskKind {
             TaskKind::FixPosition { .. } => "fix_position",
             TaskKind::CenterOfMass(_) => "center_of_mass",
             TaskKind::LookAt { .. } => "look_at",
+            TaskKind::Upright { .. } => "upright",
             TaskKind::JointTarget { .. } => "joint_target",
             TaskKind::Posture { .. } => "posture",
         }
@@ -289,7 +298,7 @@ impl Task {
             TaskKind::Position { .. } | TaskKind::Orientation { .. } | TaskKind::FixPosition { .. } => 3,
             TaskKind::Pose { .. } => 6,
             TaskKind::CenterOfMass(_) => 3,
-            TaskKind::LookAt { .. } => 2,
+            TaskKind::LookAt { .. } | TaskKind::Upright { .. } => 2,
             TaskKind::JointTarget { joint, .. } => skeleton.joint(*joint).dofs.len(),
             TaskKind::Posture { .. } => 0,
         }
@@ -602,6 +611,13 @@ pub fn task_error(
             e[1] = w.dot(b2);
             2
         }
+        TaskKind::Upright { effector, local_axis } => {
+            let axis = (fk.joint_rotation(*effector) * *local_axis).normalize_or_zero();
+            let [x, y] = upright::tilt_error(axis, up);
+            e[0] = x;
+            e[1] = y;
+            2
+        }
         TaskKind::JointTarget { joint, values } => {
             let range = skeleton.dof_range(*joint);
             let m = range.len().min(6);
@@ -642,16 +658,41 @@ pub fn task_residual(
     scratch: &mut TaskScratch,
 ) -> f64 {
     if let TaskKind::JointTarget { joint, values } = &task.kind {
-        let range = skeleton.dof_range(*joint);
-        return range
-            .enumerate()
-            .map(|(k, i)| (values.get(k).copied().unwrap_or(q[i]) - q[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let mut sq = 0.0;
+        joint_target_error(skeleton, *joint, values, q, |_, _, d| sq += d * d);
+        return sq.sqrt();
     }
     match task_error(skeleton, fk, task, up, scratch) {
         Some((e, m)) => e[..m].iter().map(|v| v * v).sum::<f64>().sqrt(),
         None => 0.0,
+    }
+}
+
+/// Calls `visit(k, i, error)` for every degree of freedom `i` (the joint's `k`-th) of a joint target:
+/// the target minus the value, or, on the rotations of a ball joint, the local increment that turns
+/// the joint to the target (what the solver's unit column for that dof moves; see
+/// [`crate::kinematics::ball`]). A missing value targets the current one.
+fn joint_target_error(
+    skeleton: &Skeleton,
+    joint: usize,
+    values: &[f64],
+    q: &[f64],
+    mut visit: impl FnMut(usize, usize, f64),
+) {
+    let range = skeleton.dof_range(joint);
+    let target = |k: usize| values.get(k).copied().unwrap_or(q[range.start + k]);
+    let ball = ball::ball_first_dof(skeleton.joint(joint));
+    let ball_error = ball.map(|f| {
+        let i = range.start + f;
+        let axes = ball::ball_axes(skeleton.joint(joint), f);
+        ball::ball_difference(&axes, [q[i], q[i + 1], q[i + 2]], [target(f), target(f + 1), target(f + 2)])
+    });
+    for (k, i) in range.clone().enumerate() {
+        let d = match (ball, ball_error) {
+            (Some(f), Some(e)) if (f..f + 3).contains(&k) => e[k - f],
+            _ => target(k) - q[i],
+        };
+        visit(k, i, d);
     }
 }
 
@@ -674,18 +715,16 @@ pub fn linearize(
     let activation = if task.blend.is_some() { 1.0 } else { task.activation };
     let max_step = task.max_step;
     if let TaskKind::JointTarget { joint, values } = &task.kind {
-        let range = skeleton.dof_range(*joint);
-        let m = range.len();
+        let m = skeleton.dof_range(*joint).len();
         let (jac, err) = stack.push_rows(m);
         let mut sq = 0.0;
-        for (k, i) in range.enumerate() {
-            let d = values.get(k).copied().unwrap_or(q[i]) - q[i];
+        joint_target_error(skeleton, *joint, values, q, |k, i, d| {
             sq += d * d;
             if mask[i] {
                 jac[k * n + i] = w;
             }
             err[k] = d;
-        }
+        });
         let residual = sq.sqrt();
         scale_error(err, residual, max_step, w * activation);
         return residual;
@@ -701,23 +740,23 @@ pub fn linearize(
         TaskKind::Position { effector, local_offset_m, .. }
         | TaskKind::FixPosition { effector, local_offset_m, .. } => {
             let p = fk.point_world(*effector, *local_offset_m);
-            kinematics::point_jacobian(skeleton, fk, *effector, p, Some(mask), jac);
+            kinematics::point_jacobian_in(INCREMENTS, skeleton, fk, *effector, p, Some(mask), jac);
         }
         TaskKind::Orientation { effector, .. } => {
-            kinematics::orientation_jacobian(skeleton, fk, *effector, Some(mask), jac);
+            kinematics::orientation_jacobian_in(INCREMENTS, skeleton, fk, *effector, Some(mask), jac);
         }
         TaskKind::Pose { effector, local_offset_m, .. } => {
             let p = fk.point_world(*effector, *local_offset_m);
             let (top, bottom) = jac.split_at_mut(3 * n);
-            kinematics::point_jacobian(skeleton, fk, *effector, p, Some(mask), top);
-            kinematics::orientation_jacobian(skeleton, fk, *effector, Some(mask), bottom);
+            kinematics::point_jacobian_in(INCREMENTS, skeleton, fk, *effector, p, Some(mask), top);
+            kinematics::orientation_jacobian_in(INCREMENTS, skeleton, fk, *effector, Some(mask), bottom);
         }
         TaskKind::CenterOfMass(ComTarget::Point { horizontal_only: false, .. }) => {
-            kinematics::com_jacobian(skeleton, fk, Some(mask), jac);
+            kinematics::com_jacobian_in(INCREMENTS, skeleton, fk, Some(mask), jac);
         }
         TaskKind::CenterOfMass(_) => {
             scratch.rows3.resize(3 * n, 0.0);
-            kinematics::com_jacobian(skeleton, fk, Some(mask), &mut scratch.rows3);
+            kinematics::com_jacobian_in(INCREMENTS, skeleton, fk, Some(mask), &mut scratch.rows3);
             let (a, b) = floor_basis(up);
             if m == 1 {
                 let [x, y] = scratch.hold_normal;
@@ -728,10 +767,16 @@ pub fn linearize(
         }
         TaskKind::LookAt { effector, local_axis, .. } => {
             scratch.rows3.resize(3 * n, 0.0);
-            kinematics::orientation_jacobian(skeleton, fk, *effector, Some(mask), &mut scratch.rows3);
+            kinematics::orientation_jacobian_in(INCREMENTS, skeleton, fk, *effector, Some(mask), &mut scratch.rows3);
             let axis = (fk.joint_rotation(*effector) * *local_axis).normalize_or_zero();
             let (b1, b2) = perpendicular_basis(axis);
             project_rows(&scratch.rows3, n, &[b1, b2], jac);
+        }
+        TaskKind::Upright { effector, local_axis } => {
+            scratch.rows3.resize(3 * n, 0.0);
+            kinematics::orientation_jacobian_in(INCREMENTS, skeleton, fk, *effector, Some(mask), &mut scratch.rows3);
+            let axis = (fk.joint_rotation(*effector) * *local_axis).normalize_or_zero();
+            upright::tilt_rows(axis, up, &scratch.rows3, n, jac);
         }
         TaskKind::JointTarget { .. } | TaskKind::Posture { .. } => {}
     }
@@ -742,6 +787,10 @@ pub fn linearize(
     }
     residual
 }
+
+/// The solver steps ball joints in local rotation increments (see [`crate::kinematics::ball`]), so
+/// every task row is written in those coordinates.
+const INCREMENTS: Coordinates = Coordinates::Increments;
 
 /// Scales an error step: norm-clamped to `max_step`, then multiplied by `factor`.
 fn scale_error(err: &mut [f64], norm: f64, max_step: f64, factor: f64) {

@@ -213,7 +213,10 @@ pub fn constraint_points(task: &Task, fk: &FkBuffer, up: UpAxis) -> (Option<DVec
             let target = support::nearest_inside(&shrunk, [com.dot(a), com.dot(b)]);
             (Some(a * target[0] + b * target[1]), Some(com))
         }
-        TaskKind::Orientation { .. } | TaskKind::JointTarget { .. } | TaskKind::Posture { .. } => (None, None),
+        TaskKind::Orientation { .. }
+        | TaskKind::Upright { .. }
+        | TaskKind::JointTarget { .. }
+        | TaskKind::Posture { .. } => (None, None),
     }
 }
 
