@@ -265,6 +265,17 @@ pub static FUNCTIONS: &[ApiFn] = &[
         call: |h, a| h.look_at(a),
     },
     ApiFn {
+        name: "upright",
+        group: Group::Create,
+        params: &[
+            EFFECTOR,
+            opt("opts", Ty::Opts, "options: name, priority, weight, recruit, tolerance, ramp, max_step, active, axis"),
+        ],
+        ret: Ty::Handle,
+        doc: "An axis of the effector's frame (opts.axis; default: the one that points up in the zero pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.",
+        call: |h, a| h.upright(a),
+    },
+    ApiFn {
         name: "joint_target",
         group: Group::Create,
         params: &[req("joint", Ty::Str, "joint name or alias"), req("values", Ty::Values, "one value per degree of freedom (radians, metres for translations)"), OPTS],
@@ -612,6 +623,11 @@ pub static OPTION_KEYS: &[(&str, &str, &str)] = &[
     ("active", "boolean", "start switched on (default true)"),
     ("margin", "number", "center_of_mass support: inset of the support polygon, metres (default 0.02)"),
     ("horizontal", "boolean", "center_of_mass point: only the horizontal part (default false)"),
+    (
+        "axis",
+        "primo.Vec3",
+        "upright: the axis of the effector's frame kept vertical (default: the one up in the zero pose)",
+    ),
 ];
 
 /// Keys of `calibrate(options)`: (key, Lua type, doc).
@@ -662,6 +678,7 @@ mod tests {
             "fix_position",
             "center_of_mass",
             "look_at",
+            "upright",
             "joint_target",
             "posture",
             "set_priority",

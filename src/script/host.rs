@@ -328,6 +328,7 @@ enum Kind {
     ComPoint,
     ComSupport,
     LookAt,
+    Upright,
     JointTarget { dofs: usize },
     Posture,
 }
@@ -356,6 +357,7 @@ impl Kind {
             Kind::FixPosition => "fix_position",
             Kind::ComPoint | Kind::ComSupport => "center_of_mass",
             Kind::LookAt => "look_at",
+            Kind::Upright => "upright",
             Kind::JointTarget { .. } => "joint_target",
             Kind::Posture => "posture",
         }
@@ -665,6 +667,9 @@ impl Host {
             (Kind::ComSupport, _) => Err(HostError(format!(
                 "{func}: a center_of_mass support constraint follows its support joints; it takes no goal"
             ))),
+            (Kind::Upright, _) => Err(HostError(format!(
+                "{func}: an upright constraint keeps its axis along the world up; it takes no goal"
+            ))),
             (_, Value::Sensor(name)) if kind.needs() != 0 => Ok(Change::Bind(name.clone())),
             (Kind::Position | Kind::LookAt | Kind::ComPoint | Kind::Pose, Value::Vec3(p)) => {
                 Ok(Change::Goal(Goal::Point(finite_vec3(func, "goal", *p)?)))
@@ -701,6 +706,7 @@ impl Host {
             Kind::ComPoint => &COM_POINT,
             Kind::ComSupport => &COM_SUPPORT,
             Kind::Posture => &POSTURE_OPTS,
+            Kind::Upright => &UPRIGHT_OPTS,
         };
         for (key, _) in opts {
             if !allowed.contains(&key.as_str()) {
@@ -759,6 +765,16 @@ impl Host {
                     let m = num().ok_or_else(|| bad("a number (metres)"))?;
                     if let TaskKind::CenterOfMass(ComTarget::Support { margin_m, .. }) = &mut task.kind {
                         *margin_m = m;
+                    }
+                }
+                "axis" => {
+                    let Value::Vec3(axis) = v else { return Err(bad("a vec3")) };
+                    let axis = finite_vec3(func, "axis", *axis)?;
+                    if axis.length() < 1e-12 {
+                        return Err(HostError(format!("{func}: option axis must not be the zero vector")));
+                    }
+                    if let TaskKind::Upright { local_axis, .. } = &mut task.kind {
+                        *local_axis = axis.normalize();
                     }
                 }
                 "horizontal" => {
@@ -872,6 +888,16 @@ impl Host {
         let kind = TaskKind::LookAt { effector: j, local_axis: axis.normalize(), target_m: DVec3::ZERO };
         let label = format!("look_at({})", self.joint_name(j));
         self.create(a.func, Kind::LookAt, kind, label, a.map(2)?)
+    }
+
+    /// `upright(joint [, opts])`: the axis `opts.axis` of the joint's frame (default: the one that
+    /// points up in the zero pose) along the world up, heading free.
+    pub fn upright(&mut self, a: &Args) -> HostResult {
+        let j = self.joint(a.func, a.str(0)?)?;
+        let local_axis = crate::tasks::upright::default_local_axis(&self.skeleton, j);
+        let kind = TaskKind::Upright { effector: j, local_axis };
+        let label = format!("upright({})", self.joint_name(j));
+        self.create(a.func, Kind::Upright, kind, label, a.map(1)?)
     }
 
     pub fn joint_target(&mut self, a: &Args) -> HostResult {
@@ -1576,8 +1602,10 @@ const COM_POINT: [&str; 11] = [
 const COM_SUPPORT: [&str; 9] =
     ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "margin"];
 const POSTURE_OPTS: [&str; 4] = ["name", "recruit", "ramp", "active"];
+const UPRIGHT_OPTS: [&str; 9] =
+    ["name", "priority", "weight", "recruit", "tolerance", "ramp", "max_step", "active", "axis"];
 /// Every option key of the creation functions (for the editor definitions).
-pub const ALL_OPTIONS: [&str; 13] = [
+pub const ALL_OPTIONS: [&str; 14] = [
     "name",
     "priority",
     "weight",
@@ -1591,6 +1619,7 @@ pub const ALL_OPTIONS: [&str; 13] = [
     "margin",
     "horizontal",
     "goal_ramp",
+    "axis",
 ];
 pub const SOLVER_OPTS: [&str; 5] = ["mode", "iterations", "tolerance", "damping", "budget_us"];
 /// Keys of `calibrate(options)`.

@@ -13,7 +13,7 @@
 //!
 //! | | |
 //! |---|---|
-//! | create | `position(effector [, opts])`, `orientation`, `pose`, `fix_position`, `center_of_mass(support_joints or point [, opts])`, `look_at(effector, local_axis [, opts])`, `joint_target(joint, values [, opts])`, `posture(reference, gain [, opts])`; each returns a handle |
+//! | create | `position(effector [, opts])`, `orientation`, `pose`, `fix_position`, `center_of_mass(support_joints or point [, opts])`, `look_at(effector, local_axis [, opts])`, `upright(effector [, opts])`, `joint_target(joint, values [, opts])`, `posture(reference, gain [, opts])`; each returns a handle |
 //! | options | `name`, `priority`, `weight`, `recruit` (count or joint names), `tolerance`, `offset`, `goal`, `ramp` (s), `goal_ramp` (s), `max_step`, `active`, `margin`, `horizontal` |
 //! | modify | `set_priority(h, level)`, `set_weight`, `set_recruiting`, `set_goal(h, vec3 / quat / sensor(name) / values)`, `set_offset`, `activate`, `deactivate`, `remove`, `constraint(name)` |
 //! | frame | `frame.sensor(name)` (vec3 or unit/nil), `frame.has(name)`, `frame.orientation(name)`, `frame.time`, `frame.index` |
