@@ -1,11 +1,16 @@
-//! A root without gimbal lock: a motion turned so that the root's Euler angles pass their
-//! singularity (middle angle +-90 degrees) reconstructs as well as the motion itself with six_point.
+//! A root without gimbal lock (issue 16, item 4).
 //!
-//! Each clip is turned as a whole about the world axis that is the middle axis of the root's Euler
-//! order, by +90 and by -90 degrees, so the root's middle angle swings through +90 (or -90) degrees
-//! all along the clip. With Euler-angle increments the solver's root loses a direction there and
-//! locks; with local rotation increments it must not care. The turned truth is checked first: its
-//! forward kinematics is the original's, turned, to 1e-9 m.
+//! - The lock itself: a free root exactly at its Euler singularity, asked to turn about the one
+//!   direction its three Euler columns miss, gets there (Euler-angle steps cannot move along it and
+//!   stop 0.5 rad short).
+//! - CMU 01_01 (root `Z Y X`, Y up) turned about the vertical so that the root's yaw, its middle
+//!   angle, is +90 and then -90 degrees on the first frame: six_point's MPJPE stays within 1 mm of
+//!   the unturned clip's. The turned truth is checked first: its forward kinematics is the
+//!   original's, turned, to 1e-9 m.
+//! - A synthetic whole-body motion on the default humanoid whose root angles are measured from a
+//!   frame turned by -+90 degrees about the middle axis of the root's order, for each world axis as
+//!   that middle axis: the same world motion, its root angles within a few degrees of +-90 all
+//!   along, reconstructs within 1 mm of the plain parametrisation.
 
 use glam::{DQuat, DVec3};
 use primo::eval::{self, EvalOptions};
@@ -111,7 +116,7 @@ fn six_point_mpjpe_cm(clip: &MotionClip, frames: Option<usize>) -> f64 {
 }
 
 /// Turns `clip` about the world axis `middle_axis_world` so that the root's middle angle is at +90,
-/// then -90 degrees on the first frame, and checks the turned truth, that the root stays near the
+/// then -90 degrees on the first frame, and checks the turned truth, that the root starts at the
 /// singularity, and that each recipe's MPJPE stays within 1 mm of the unturned clip's.
 fn check_turns(label: &str, clip: &MotionClip, middle_axis_world: DVec3, frames: Option<usize>, recipes: &[&str]) {
     let b = root_ball(&clip.skeleton);
@@ -204,7 +209,7 @@ fn synthetic_clip(skeleton: &Skeleton) -> MotionClip {
 
 /// The same upright motion on the humanoid with the root's Euler angles measured from a frame
 /// turned by -+90 degrees about the order's middle axis, so that those angles sit at +-90 degrees
-/// (and cross it all along the clip) while the body stands; for each of the three world axes as the
+/// (within 3 degrees of it at their nearest) while the body stands; for each world axis as the
 /// middle axis. (Turning the motion itself about a horizontal axis would lay the body down, and
 /// eval's up-axis guess would then start the solve upside down, which has nothing to do with the
 /// root's parametrisation.)
