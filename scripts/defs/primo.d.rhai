@@ -8,7 +8,7 @@
 //   fn on_sensor_found(name): Runs when a missing sensor is seen again.
 // Reach constraints from callbacks by name: position("l_wrist", #{ name: "lhand" }) at the top
 // level, constraint("lhand") in on_frame. Top-level constants are global::NAME in functions.
-// Options of the creation functions (opts map): name, priority, weight, recruit, tolerance, offset, goal, ramp, goal_ramp, max_step, active, margin, horizontal.
+// Options of the creation functions (opts map): name, priority, weight, recruit, tolerance, offset, goal, ramp, goal_ramp, max_step, active, margin, horizontal, axis.
 
 module static;
 
