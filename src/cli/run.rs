@@ -41,6 +41,10 @@ pub struct RunArgs {
     /// applied before the built-in tables and the automatic mapping.
     #[arg(long)]
     pub aliases: Option<PathBuf>,
+    /// The up axis of the recordings or the device (X, Y or Z), overriding what the file says or
+    /// implies (C3D: POINT:Y_SCREEN; TRC: primo's `up=` field, else Y; CSV: `# up=`, else Z).
+    #[arg(long, value_parser = parse_up_arg)]
+    pub up: Option<crate::skeleton::UpAxis>,
     /// Solve every frame until converged, stable or the iteration cap (the default).
     #[arg(long, conflicts_with = "online")]
     pub offline: bool,
@@ -257,7 +261,13 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         }
         Err(e) => {
             failed += 1;
-            eprintln!("error: {}: {e:#}", job.recording.display());
+            // Reader errors name the recording themselves; others get its name in front.
+            let (name, message) = (job.recording.display().to_string(), format!("{e:#}"));
+            if message.starts_with(&name) {
+                eprintln!("error: {message}");
+            } else {
+                eprintln!("error: {name}: {message}");
+            }
         }
     };
     if jobs.len() <= 1 || args.jobs <= 1 {
@@ -311,6 +321,10 @@ pub fn filter_arg(text: Option<&str>) -> anyhow::Result<Option<crate::filter::Fi
         .transpose()
 }
 
+fn parse_up_arg(text: &str) -> Result<crate::skeleton::UpAxis, String> {
+    recordings::parse_up_axis(text).ok_or_else(|| format!("'{text}' is not an up axis (X, Y or Z)"))
+}
+
 fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
     let bad = || anyhow::anyhow!("--shard '{text}': use K/N with 1 <= K <= N, for example 2/8");
     let (k, n) = text.split_once('/').ok_or_else(bad)?;
@@ -338,6 +352,9 @@ fn run_recording(
 ) -> anyhow::Result<RunOutcome> {
     let units = super::parse_units_arg(args.units.as_deref())?;
     let mut recording = recordings::read_markers(&job.recording, units)?;
+    if let Some(up) = args.up {
+        recording.up = up;
+    }
     let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
     let calibration = super::calibrate::for_run(
         args.calibration.as_deref(),
@@ -523,6 +540,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     let mode = Mode::Online { iterations: args.iterations.unwrap_or(1), budget_us: args.budget_us };
     let session_options = SessionOptions {
         mode,
+        up: args.up.unwrap_or(SessionOptions::default().up),
         watch: true,
         solver_mode: if args.baseline { SolverMode::Baseline } else { SolverMode::Prioritized },
         filter: filter_arg(args.filter.as_deref())?,

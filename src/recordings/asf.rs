@@ -708,6 +708,14 @@ fn push_limits(bone: &mut Bone, toks: &[&str], line: usize, path: &Path) -> Resu
     Ok(())
 }
 
+/// The postures of an AMC file may take at most this many bytes per byte of the file, plus
+/// [`AMC_SLACK_BYTES`]. A frame that lists its bones holds its values as text (two bytes or more for
+/// the eight of an f64), so real files use about four; a file of bare frame numbers would use
+/// hundreds (a whole posture for a line of three bytes) and is refused.
+const AMC_BYTES_PER_FILE_BYTE: usize = 10;
+/// See [`AMC_BYTES_PER_FILE_BYTE`].
+const AMC_SLACK_BYTES: usize = 16 << 20;
+
 fn parse_amc(
     text: &str,
     skeleton: &Skeleton,
@@ -739,8 +747,8 @@ fn parse_amc(
         }
         let mut words = line.split_whitespace();
         let Some(first) = words.next() else { continue };
-        let rest: Vec<&str> = words.collect();
-        if rest.is_empty() {
+        let mut words = words.peekable();
+        if words.peek().is_none() {
             if let Ok(frame) = first.parse::<i64>() {
                 if last_frame.is_some_and(|l| frame <= l) {
                     return Err(err(n, format!("frame number {frame} does not follow {}", last_frame.unwrap_or(0))));
@@ -749,9 +757,22 @@ fn parse_amc(
                 if let Some(p) = current.take() {
                     postures.push(p);
                 }
-                // Bound the memory by the input: a frame costs at least its number line.
-                if (postures.len() + 1).saturating_mul(n_dofs) > text.len().saturating_mul(64).saturating_add(n_dofs) {
-                    return Err(err(n, format!("too many frames for a skeleton of {n_dofs} dofs in a file this size")));
+                // Bound the memory by the input: a frame that lists no bone costs a whole posture for
+                // its number line alone (see AMC_BYTES_PER_FILE_BYTE). The vector of postures grows by
+                // doubling, so its entries are counted three times.
+                let frame_bytes = n_dofs * std::mem::size_of::<f64>() + 3 * std::mem::size_of::<Posture>();
+                let budget = text.len().saturating_mul(AMC_BYTES_PER_FILE_BYTE).saturating_add(AMC_SLACK_BYTES);
+                if (postures.len() + 1).saturating_mul(frame_bytes) > budget {
+                    return Err(err(
+                        n,
+                        format!(
+                            "{} frames of {n_dofs} dofs would take more than {} MB for a {}-byte file: frames list \
+                             almost no bones; refusing",
+                            postures.len() + 1,
+                            budget / 1_000_000,
+                            text.len()
+                        ),
+                    ));
                 }
                 current = Some(Posture { q: vec![0.0; n_dofs] });
                 continue;
@@ -767,8 +788,11 @@ fn parse_amc(
         let Some(slots) = slots else {
             return Err(err(n, format!("unknown bone '{first}' (not in the skeleton, or without dofs)")));
         };
+        // At most one value more than expected is collected: a long line costs no memory.
+        let rest: Vec<&str> = words.by_ref().take(slots.len() + 1).collect();
         if rest.len() != slots.len() {
-            return Err(err(n, format!("bone '{first}' has {} values, expected {}", rest.len(), slots.len())));
+            let count = rest.len() + words.count();
+            return Err(err(n, format!("bone '{first}' has {count} values, expected {}", slots.len())));
         }
         for (word, slot) in rest.iter().zip(slots) {
             let v = word

@@ -60,7 +60,7 @@
 //! assert!((file.recording.sample(0, 0).position - DVec3::new(0.1, 0.2, 0.9)).length() < 1e-6);
 //! ```
 
-use super::{parse_units, Location, Recording, RecordingError, Sample};
+use super::{parse_units, Implausible, Location, Recording, RecordingError, Sample, MAX_SENSORS};
 use crate::skeleton::UpAxis;
 use glam::DVec3;
 use std::collections::BTreeSet;
@@ -435,11 +435,23 @@ fn read_header(r: &Reader) -> Result<C3dHeader, RecordingError> {
 /// Reads the parameter records from `start` (the 4-byte section header). A malformed record stops
 /// the walk with a warning (what was read before it is kept): real files carry junk after the last
 /// record often enough, and the caller checks that what it needs is there.
+///
+/// What the walk allocates is bounded by the section, never by the square of the file: records may
+/// not overlap (each "offset to next" must point past the record's data, so every byte is copied at
+/// most once; only the last record's data may run past the section's end), and the section is at
+/// most 255 blocks (its count is one byte). A count of 0 (seen
+/// in the wild) means the writer did not fill it in: the section then ends at the data section when
+/// the header places that after it, and after 255 blocks at most.
 fn read_parameters(r: &Reader, start: usize, warnings: &mut Vec<String>) -> Result<C3dParameters, RecordingError> {
     let blocks = usize::from(r.u8(start + 2, "parameter section header")?);
     let file_len = r.data.len();
-    // The block count bounds the section; a count of 0 (seen in the wild) leaves only the file.
-    let section_end = if blocks == 0 { file_len } else { (start + blocks * BLOCK).min(file_len) };
+    let section_end = if blocks == 0 {
+        let data_start = usize::from(r.u16(16, "header data start")?).saturating_sub(1) * BLOCK;
+        let limit = if data_start > start { data_start } else { file_len };
+        limit.min(start + usize::from(u8::MAX) * BLOCK).min(file_len)
+    } else {
+        (start + blocks * BLOCK).min(file_len)
+    };
     let mut params = C3dParameters { processor: r.processor, ..Default::default() };
     let mut pos = start + 4;
     while pos + 2 <= section_end {
@@ -472,10 +484,22 @@ fn read_record(r: &Reader, pos: usize, params: &mut C3dParameters) -> Result<Opt
     let offset_pos = pos + 2 + name_len;
     let offset = usize::from(r.u16(offset_pos, "parameter record offset")?);
     let locked = name_len_raw < 0;
+    let next = (offset != 0).then_some(offset_pos + offset);
+    // The description is the last part of a record: one the next record overlaps is taken as absent.
+    let description_at = |at: usize| -> String {
+        let Ok(n) = r.u8(at, "parameter description length") else { return String::new() };
+        let end = at + 1 + usize::from(n);
+        if next.is_some_and(|next| next < end) {
+            return String::new();
+        }
+        r.bytes(at + 1, usize::from(n), "").map(decode_text).unwrap_or_default()
+    };
     let mut at = offset_pos + 2;
     if id < 0 {
-        let desc_len = usize::from(r.u8(at, "group description length")?);
-        let description = decode_text(r.bytes(at + 1, desc_len, "group description")?);
+        if next.is_some_and(|next| next < at) {
+            return Err(err_at(r.path, offset_pos, format!("group '{name}': the next record overlaps this one")));
+        }
+        let description = description_at(at);
         params.groups.push(C3dGroup {
             id: id.unsigned_abs(),
             name,
@@ -501,6 +525,16 @@ fn read_record(r: &Reader, pos: usize, params: &mut C3dParameters) -> Result<Opt
             return Err(err_at(r.path, at, format!("parameter '{name}': dimensions {dimensions:?} overflow")));
         };
         let data = r.bytes(at, size, &format!("parameter '{name}' data"))?;
+        if let Some(next) = next.filter(|&next| next < at + size) {
+            return Err(err_at(
+                r.path,
+                offset_pos,
+                format!(
+                    "parameter '{name}': the next record (byte {next}) starts inside this one's data (bytes {at}..{})",
+                    at + size
+                ),
+            ));
+        }
         let p = r.processor;
         let value = match ty {
             -1 => C3dValue::Char(data.to_vec()),
@@ -510,10 +544,7 @@ fn read_record(r: &Reader, pos: usize, params: &mut C3dParameters) -> Result<Opt
         };
         at += size;
         // The description is optional in practice: a record that ends at its data is accepted.
-        let description = match r.u8(at, "parameter description length") {
-            Ok(n) => r.bytes(at + 1, usize::from(n), "").map(decode_text).unwrap_or_default(),
-            Err(_) => String::new(),
-        };
+        let description = description_at(at);
         params.parameters.push(C3dParameter {
             group_id: id.unsigned_abs(),
             name,
@@ -524,7 +555,7 @@ fn read_record(r: &Reader, pos: usize, params: &mut C3dParameters) -> Result<Opt
             offset: pos,
         });
     }
-    Ok(if offset == 0 { None } else { Some(offset_pos + offset) })
+    Ok(next)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -589,9 +620,8 @@ impl Layout {
     }
     /// The end of the data section, if it lies within a file of `len` bytes.
     fn end_within(&self, len: usize, parameter_start: usize) -> Option<usize> {
-        // With no frames the data do not bound the point count: the 16-bit header range or the file
-        // length does (one label is allocated per point).
-        if self.points > usize::from(u16::MAX).max(len) {
+        // With no frames the data do not bound the point count (one label is allocated per point).
+        if self.points > MAX_SENSORS {
             return None;
         }
         let start = self.data_start()?;
@@ -805,7 +835,11 @@ fn build_recording(
         let points_len = layout.points * point_bytes;
         let int_scale = scale * units_m;
         let mut frame_samples = Vec::with_capacity(layout.points);
-        for frame in data.chunks_exact(frame_bytes) {
+        let mut implausible = Implausible::default();
+        // Every frame fits the file (checked above): reserving them all costs 72 bytes of memory
+        // per 8 or 16 bytes read, and saves the copies of a growing vector.
+        rec.reserve_frames(data.len() / frame_bytes);
+        for (index, frame) in data.chunks_exact(frame_bytes).enumerate() {
             frame_samples.clear();
             let Some(point_data) = frame.get(..points_len) else { break };
             for w in point_data.chunks_exact(point_bytes) {
@@ -828,12 +862,13 @@ fn build_recording(
                         Sample::MISSING
                     }
                 };
-                frame_samples.push(sample);
+                frame_samples.push(implausible.check(sample, || Location::Byte((start + index * frame_bytes) as u64)));
             }
             if frame_samples.len() == layout.points {
                 rec.push_frame(&frame_samples);
             }
         }
+        warnings.extend(implausible.warning());
     }
 
     let md = &mut rec.metadata;
@@ -861,6 +896,9 @@ fn build_recording(
 }
 
 fn layout_error(path: &Path, len: usize, parameter_start: usize, l: &Layout) -> RecordingError {
+    if l.points > MAX_SENSORS {
+        return err_at(path, 2, format!("{} points: more than the {MAX_SENSORS} a recording may hold", l.points));
+    }
     let Some(start) = l.data_start().filter(|&s| s > parameter_start) else {
         return err_at(
             path,

@@ -38,7 +38,9 @@
 //! ```
 
 use super::trc::{split_lines, text_of};
-use super::{Location, Recording, RecordingError, Sample};
+use super::{
+    check_sample_budget, parse_up_axis, Implausible, Location, Recording, RecordingError, Sample, MAX_SENSORS,
+};
 use crate::skeleton::UpAxis;
 use glam::{DQuat, DVec3};
 use std::fmt::Write as _;
@@ -51,15 +53,37 @@ const COMPONENT: [usize; 7] = [3, 4, 5, 6, 0, 1, 2];
 /// Reads a marker CSV file whose lengths are in units of `units_m` metres.
 pub fn read_markers_csv(path: &Path, units_m: f64) -> Result<Recording, RecordingError> {
     let bytes = std::fs::read(path).map_err(|e| RecordingError::io(path, e))?;
-    read_markers_csv_str(&text_of(&bytes), units_m, path)
+    read_markers_csv_str(&text_of(bytes), units_m, path)
 }
 
-/// Splits one CSV line; `Err(column)` for a malformed quoted cell.
-fn split_csv(line: &str) -> Result<Vec<String>, usize> {
+/// How a line failed to split.
+enum SplitError {
+    /// A malformed quoted cell, at this column.
+    Quote(usize),
+    /// A non-blank cell beyond the allowed number, at this column.
+    TooMany(usize),
+}
+
+/// Keeps a cell when fewer than `keep` are kept, else only counts it (a blank one).
+fn store(cells: &mut Vec<String>, total: &mut usize, keep: usize, cell: String) -> Result<(), SplitError> {
+    *total += 1;
+    if cells.len() < keep {
+        cells.push(cell);
+    } else if !cell.is_empty() {
+        return Err(SplitError::TooMany(*total));
+    }
+    Ok(())
+}
+
+/// Splits one CSV line into at most `keep` cells; cells beyond them must be blank (trailing
+/// separators) and are counted, not stored, so that a line of separators costs no memory.
+/// `Ok((cells, total))`, with `total` the number of cells on the line.
+fn split_csv(line: &str, keep: usize) -> Result<(Vec<String>, usize), SplitError> {
     let mut cells = Vec::new();
+    let mut total = 0usize;
     let mut chars = line.chars().peekable();
     loop {
-        let col = cells.len() + 1;
+        let col = total + 1;
         let mut cell = String::new();
         while chars.peek().is_some_and(|c| *c == ' ' || *c == '\t') {
             chars.next();
@@ -74,7 +98,7 @@ fn split_csv(line: &str) -> Result<Vec<String>, usize> {
                     }
                     Some('"') => break,
                     Some(c) => cell.push(c),
-                    None => return Err(col),
+                    None => return Err(SplitError::Quote(col)),
                 }
             }
             while chars.peek().is_some_and(|c| *c == ' ' || *c == '\t') {
@@ -82,24 +106,24 @@ fn split_csv(line: &str) -> Result<Vec<String>, usize> {
             }
             match chars.next() {
                 None => {
-                    cells.push(cell);
-                    return Ok(cells);
+                    store(&mut cells, &mut total, keep, cell)?;
+                    return Ok((cells, total));
                 }
-                Some(',') => cells.push(cell),
-                Some(_) => return Err(col),
+                Some(',') => store(&mut cells, &mut total, keep, cell)?,
+                Some(_) => return Err(SplitError::Quote(col)),
             }
         } else {
             loop {
                 match chars.next() {
                     None => {
-                        cells.push(cell.trim().to_string());
-                        return Ok(cells);
+                        store(&mut cells, &mut total, keep, cell.trim().to_string())?;
+                        return Ok((cells, total));
                     }
                     Some(',') => break,
                     Some(c) => cell.push(c),
                 }
             }
-            cells.push(cell.trim().to_string());
+            store(&mut cells, &mut total, keep, cell.trim().to_string())?;
         }
     }
 }
@@ -123,7 +147,9 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
     let lines = split_lines(text);
     let mut metadata = Vec::new();
     let mut header_line = None;
-    for (i, line) in lines.iter().enumerate() {
+    let mut line_count = 0;
+    for (i, line) in lines.clone().enumerate() {
+        line_count = i + 1;
         let t = line.trim();
         if t.is_empty() {
             continue;
@@ -140,13 +166,25 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
     let Some(h) = header_line else {
         return Err(RecordingError::format(
             path,
-            Location::Line(lines.len().max(1)),
+            Location::Line(line_count.max(1)),
             "no header line (frame,time_s,...)",
         ));
     };
     let hn = h + 1;
-    let header =
-        split_csv(lines.get(h).copied().unwrap_or("")).map_err(|c| at(hn, c, "malformed quoted cell".into()))?;
+    // The columns of every sensor the header may name: a header beyond them is refused before its
+    // per-column tables are built.
+    let max_columns = 2 + 7 * MAX_SENSORS;
+    let header = match split_csv(lines.clone().nth(h).unwrap_or(""), max_columns) {
+        Ok((cells, _)) => cells,
+        Err(SplitError::Quote(c)) => return Err(at(hn, c, "malformed quoted cell".into())),
+        Err(SplitError::TooMany(c)) => {
+            return Err(at(
+                hn,
+                c,
+                format!("more than {max_columns} columns ({MAX_SENSORS} sensors, the most a recording may hold)"),
+            ))
+        }
+    };
     for (col, want) in [(0, "frame"), (1, "time_s")] {
         let got = header.get(col).map(String::as_str).unwrap_or("");
         if !got.eq_ignore_ascii_case(want) {
@@ -200,23 +238,30 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
     // Rows.
     let width = header.len();
     let n_sensors = names.len();
+    let is_row = |line: &str| {
+        let t = line.trim();
+        !(t.is_empty() || t.starts_with('#'))
+    };
+    let data_lines = || lines.clone().enumerate().skip(h + 1).filter(|(_, l)| is_row(l));
+    // Every row that may be one is counted against the sample budget and reserved at once.
+    let candidate_rows = data_lines().count();
+    check_sample_budget(path, Location::Line(hn), text.len(), candidate_rows, n_sensors)?;
     let mut rec = Recording::new(names, 0, 0.0);
-    let mut times = Vec::new();
+    rec.reserve_frames(candidate_rows);
+    let mut times: Vec<f64> = Vec::with_capacity(candidate_rows);
     let mut values = vec![[None::<f64>; 7]; n_sensors];
     let mut row = Vec::with_capacity(n_sensors);
     let (mut partial, mut partial_line) = (0usize, 0usize);
-    for (i, line) in lines.iter().enumerate().skip(h + 1) {
+    let mut implausible = Implausible::default();
+    for (i, line) in data_lines() {
         let n = i + 1;
-        let t = line.trim();
-        if t.is_empty() || t.starts_with('#') {
-            continue;
-        }
-        let cells = split_csv(line).map_err(|c| at(n, c, "malformed quoted cell".into()))?;
+        let cells = match split_csv(line, width) {
+            Ok((cells, _)) => cells,
+            Err(SplitError::Quote(c)) => return Err(at(n, c, "malformed quoted cell".into())),
+            Err(SplitError::TooMany(c)) => return Err(at(n, c, format!("cell beyond the {width} header columns"))),
+        };
         if cells.len() < width {
             return Err(at(n, cells.len() + 1, format!("row has {} cells, the header {width}", cells.len())));
-        }
-        if let Some(extra) = cells.iter().skip(width).position(|c| !c.is_empty()) {
-            return Err(at(n, width + extra + 1, format!("cell beyond the {width} header columns")));
         }
         let number = |col: usize| -> Result<Option<f64>, RecordingError> {
             let cell = cells.get(col - 1).map(String::as_str).unwrap_or("");
@@ -235,7 +280,10 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
         if times.is_empty() {
             rec.first_frame = frame;
         }
-        times.push((time, n));
+        if times.last().is_some_and(|&last| time <= last) {
+            return Err(at(n, 2, "time_s does not increase".into()));
+        }
+        times.push(time);
         for v in values.iter_mut() {
             *v = [None; 7];
         }
@@ -248,7 +296,10 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
         row.clear();
         for (s, v) in values.iter().enumerate() {
             let mut sample = match v[..3] {
-                [Some(x), Some(y), Some(z)] => Sample::at(DVec3::new(x, y, z) * units_m),
+                [Some(x), Some(y), Some(z)] => {
+                    let column = slots.get(s).and_then(|c| c[0]).unwrap_or(1);
+                    implausible.check(Sample::at(DVec3::new(x, y, z) * units_m), || Location::LineColumn(n, column))
+                }
                 [None, None, None] => Sample::MISSING,
                 _ => {
                     partial += 1;
@@ -288,6 +339,7 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
     if partial > 0 {
         warnings.push(format!("line {partial_line}: {partial} sample(s) only partly filled; read as missing"));
     }
+    warnings.extend(implausible.warning());
     let mut rate = None;
     for (k, v, line) in &metadata {
         match k.as_str() {
@@ -296,12 +348,7 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
                 _ => return Err(at(*line, 1, format!("rate_hz '{v}' is not a positive number"))),
             },
             "up" => {
-                rec.up = match v.to_ascii_uppercase().trim_start_matches(['+', '-']) {
-                    "X" => UpAxis::X,
-                    "Y" => UpAxis::Y,
-                    "Z" => UpAxis::Z,
-                    _ => return Err(at(*line, 1, format!("up '{v}' is not X, Y or Z"))),
-                }
+                rec.up = parse_up_axis(v).ok_or_else(|| at(*line, 1, format!("up '{v}' is not X, Y or Z")))?;
             }
             _ => {
                 rec.metadata.insert(k.clone(), v.clone());
@@ -309,16 +356,16 @@ pub fn read_markers_csv_str(text: &str, units_m: f64, path_for_errors: &Path) ->
         }
     }
     // Rate from time_s: the median step, robust to a few dropped frames, which are reported.
-    if let Some(w) = times.windows(2).find(|w| w[1].0 <= w[0].0) {
-        return Err(at(w[1].1, 2, "time_s does not increase".into()));
-    }
-    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
     steps.sort_by(f64::total_cmp);
     let median = steps.get(steps.len() / 2).copied();
+    drop(steps);
     if let Some(dt) = median {
         let tol = dt * 0.01 + 1e-9;
-        if let Some(w) = times.windows(2).find(|w| ((w[1].0 - w[0].0) - dt).abs() > tol) {
-            warnings.push(format!("line {}: irregular time step ({} s against {dt} s)", w[1].1, w[1].0 - w[0].0));
+        if let Some(k) = times.windows(2).position(|w| ((w[1] - w[0]) - dt).abs() > tol) {
+            // The line of row k + 1, found again rather than stored for every row.
+            let line = data_lines().nth(k + 1).map_or(0, |(i, _)| i + 1);
+            warnings.push(format!("line {line}: irregular time step ({} s against {dt} s)", times[k + 1] - times[k]));
         }
     }
     rec.rate_hz = match (rate, median) {
@@ -408,9 +455,20 @@ mod tests {
 
     #[test]
     fn splits_quotes() {
-        assert_eq!(split_csv("a, \"b,c\" ,\"d\"\"e\",").unwrap(), ["a", "b,c", "d\"e", ""]);
-        assert_eq!(split_csv("\"open").unwrap_err(), 1);
-        assert_eq!(split_csv("a,\"b\"x").unwrap_err(), 2);
+        let split = |line: &str, keep: usize| match split_csv(line, keep) {
+            Ok((cells, total)) => Ok((cells, total)),
+            Err(SplitError::Quote(c)) => Err(format!("quote at {c}")),
+            Err(SplitError::TooMany(c)) => Err(format!("too many at {c}")),
+        };
+        assert_eq!(
+            split("a, \"b,c\" ,\"d\"\"e\",", 9),
+            Ok((vec!["a".into(), "b,c".into(), "d\"e".into(), String::new()], 4))
+        );
+        assert_eq!(split("\"open", 9), Err("quote at 1".into()));
+        assert_eq!(split("a,\"b\"x", 9), Err("quote at 2".into()));
+        // Blank cells beyond `keep` are counted, not kept; a non-blank one is refused.
+        assert_eq!(split("a,b,,,", 2), Ok((vec!["a".into(), "b".into()], 5)));
+        assert_eq!(split("a,b,,x", 2), Err("too many at 4".into()));
     }
 
     #[test]

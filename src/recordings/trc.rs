@@ -15,8 +15,19 @@
 //! Keys are matched by name, not position. Cells are separated by tabs (then blank cells are
 //! missing samples) or, in files without tabs, by runs of spaces. Lines may end in CRLF. A sample is
 //! missing when its cells are blank or `NaN`. Lengths are in `Units` (mm, cm, m) and are converted to
-//! metres. TRC carries no axis convention; [`Recording::up`] is set to Y, the convention of OpenSim
-//! and of the Motion Analysis files this format comes from.
+//! metres. The format has no field for the axis convention: primo's writer adds a cell `up=X|Y|Z`
+//! to line 1, after the file name (the one place other readers skip), and the reader takes
+//! [`Recording::up`] from it; files without it are Y up, the convention of OpenSim and of the Motion
+//! Analysis files this format comes from. Coordinates beyond [`super::MAX_COORDINATE_M`] are missing
+//! samples, with a warning.
+//!
+//! # Memory
+//!
+//! A short row costs as much memory as a full one (its absent markers are missing samples), so the
+//! reader counts the rows before reading them and refuses a file whose samples would exceed
+//! [`super::SAMPLE_BUDGET_PER_FILE_BYTE`] bytes per byte of the file (plus a fixed slack), and a
+//! name row of more than [`super::MAX_SENSORS`] markers. Rows are walked cell by cell, never
+//! collected, so a long line costs nothing beyond its samples.
 //!
 //! # Irregular files: the policy
 //!
@@ -60,7 +71,10 @@
 //! assert!(!rec.sample(1, 0).valid);
 //! ```
 
-use super::{parse_units, Location, Recording, RecordingError, Sample};
+use super::{
+    check_sample_budget, parse_units, parse_up_axis, up_axis_name, Implausible, Location, Recording, RecordingError,
+    Sample, MAX_SENSORS,
+};
 use crate::skeleton::UpAxis;
 use glam::DVec3;
 use std::fmt::Write as _;
@@ -83,7 +97,7 @@ pub fn read_trc(path: &Path) -> Result<Recording, RecordingError> {
 
 pub fn read_trc_with(path: &Path, policy: TrcPolicy) -> Result<Recording, RecordingError> {
     let bytes = std::fs::read(path).map_err(|e| RecordingError::io(path, e))?;
-    read_trc_str_with(&text_of(&bytes), path, policy)
+    read_trc_str_with(&text_of(bytes), path, policy)
 }
 
 /// Reads TRC text; `path_for_errors` only names the source in messages.
@@ -91,22 +105,21 @@ pub fn read_trc_str(text: &str, path_for_errors: &Path) -> Result<Recording, Rec
     read_trc_str_with(text, path_for_errors, TrcPolicy::Repair)
 }
 
-/// UTF-8 when it is, else Latin-1 (older Windows tools write marker names in a code page).
-pub(crate) fn text_of(bytes: &[u8]) -> String {
-    match String::from_utf8(bytes.to_vec()) {
+/// UTF-8 when it is, else Latin-1 (older Windows tools write marker names in a code page). Takes
+/// the bytes so that a UTF-8 file is not copied.
+pub(crate) fn text_of(bytes: Vec<u8>) -> String {
+    match String::from_utf8(bytes) {
         Ok(s) => s,
-        Err(_) => bytes.iter().map(|&b| char::from(b)).collect(),
+        Err(e) => e.into_bytes().iter().map(|&b| char::from(b)).collect(),
     }
 }
 
-/// Lines without their terminators: LF, CRLF, or lone CR for files that use only CR.
-pub(crate) fn split_lines(text: &str) -> Vec<&str> {
+/// Lines without their terminators: LF, CRLF, or lone CR for files that use only CR. An iterator,
+/// not a vector: a file of line breaks would otherwise cost 16 bytes of memory per byte.
+pub(crate) fn split_lines(text: &str) -> impl Iterator<Item = &str> + Clone {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    if text.contains('\n') {
-        text.split('\n').map(|l| l.strip_suffix('\r').unwrap_or(l)).collect()
-    } else {
-        text.split('\r').collect()
-    }
+    let separator = if text.contains('\n') { '\n' } else { '\r' };
+    text.split(separator).map(|l| l.strip_suffix('\r').unwrap_or(l))
 }
 
 /// Repairs seen so far; in strict mode the first one is an error.
@@ -145,13 +158,50 @@ impl RowIssue {
     }
 }
 
-/// Tab-separated cells, trimmed (blank cells kept), or whitespace-separated ones in files without tabs.
-fn cells_of(line: &str, tabbed: bool) -> Vec<&str> {
+/// Tab-separated cells, trimmed (blank cells kept), or whitespace-separated ones in files without
+/// tabs. Rows are walked cell by cell rather than collected, so that a long row costs no memory.
+fn cells_of(line: &str, tabbed: bool) -> Box<dyn Iterator<Item = &str> + '_> {
     if tabbed {
-        line.split('\t').map(str::trim).collect()
+        Box::new(line.split('\t').map(str::trim))
     } else {
-        line.split_whitespace().collect()
+        Box::new(line.split_whitespace())
     }
+}
+
+/// The cells of a header line, collected: refused beyond `max` cells, before anything is allocated
+/// for them.
+fn header_cells<'a>(
+    line: &'a str,
+    tabbed: bool,
+    max: usize,
+    n: usize,
+    path: &Path,
+) -> Result<Vec<&'a str>, RecordingError> {
+    let count = cells_of(line, tabbed).count();
+    if count > max {
+        return Err(RecordingError::format(
+            path,
+            Location::Line(n),
+            format!("{count} cells, more than the {max} this header line may hold (a recording holds at most {MAX_SENSORS} markers)"),
+        ));
+    }
+    Ok(cells_of(line, tabbed).collect())
+}
+
+/// The up axis primo's writer records on line 1, after the file name, as a cell `up=X|Y|Z`; `None`
+/// when the line has none. Line 1 is where such a field costs other readers nothing: OpenSim keeps
+/// the line whole and checks only its first word, while line 2 must hold exactly the eight keys of
+/// the format there, and a line added before the names would shift every row.
+fn up_of_first_line(cells: &[&str], path: &Path) -> Result<Option<UpAxis>, RecordingError> {
+    for (i, cell) in cells.iter().enumerate().skip(4) {
+        let Some((key, value)) = cell.split_once('=') else { continue };
+        if key.trim().eq_ignore_ascii_case("up") {
+            return parse_up_axis(value).map(Some).ok_or_else(|| {
+                RecordingError::format(path, Location::LineColumn(1, i + 1), format!("up '{value}' is not X, Y or Z"))
+            });
+        }
+    }
+    Ok(None)
 }
 
 fn parse_cell(cell: &str) -> Option<Result<f64, ()>> {
@@ -165,22 +215,25 @@ fn parse_cell(cell: &str) -> Option<Result<f64, ()>> {
 /// Reads TRC text with the given policy.
 pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<Recording, RecordingError> {
     let lines = split_lines(text);
-    let tabbed = lines.iter().take(5).any(|l| l.contains('\t'));
+    let tabbed = lines.clone().take(5).any(|l| l.contains('\t'));
     let line_at = |n: usize, what: &str| -> Result<&str, RecordingError> {
-        lines.get(n - 1).copied().ok_or_else(|| {
+        lines.clone().nth(n - 1).ok_or_else(|| {
             RecordingError::format(path, Location::Line(n), format!("file ends before the {what} (line {n})"))
         })
     };
     let mut issues = Issues { path, strict: policy == TrcPolicy::Strict, warnings: Vec::new() };
+    // Header lines other than the name row have a few cells; 64 leaves room for any exporter's.
+    const FEW: usize = 64;
 
     // Line 1.
-    let first = cells_of(line_at(1, "PathFileType line")?, tabbed);
+    let first = header_cells(line_at(1, "PathFileType line")?, tabbed, FEW, 1, path)?;
     if !first.first().is_some_and(|c| c.to_ascii_lowercase().starts_with("pathfiletype")) {
         return Err(RecordingError::format(path, Location::Line(1), "not a TRC file: expected 'PathFileType'"));
     }
+    let up = up_of_first_line(&first, path)?;
     // Lines 2 and 3: keys and values.
-    let keys = cells_of(line_at(2, "header keys")?, tabbed);
-    let values = cells_of(line_at(3, "header values")?, tabbed);
+    let keys = header_cells(line_at(2, "header keys")?, tabbed, FEW, 2, path)?;
+    let values = header_cells(line_at(3, "header values")?, tabbed, FEW, 3, path)?;
     let header = |key: &str| -> Option<(usize, &str)> {
         let i = keys.iter().position(|k| k.eq_ignore_ascii_case(key))?;
         values.get(i).map(|v| (i + 1, *v)).filter(|(_, v)| !v.is_empty())
@@ -205,7 +258,7 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
     };
 
     // Line 4: names, one every third cell after Frame# and Time.
-    let name_cells = cells_of(line_at(4, "marker name row")?, tabbed);
+    let name_cells = header_cells(line_at(4, "marker name row")?, tabbed, 2 + 3 * MAX_SENSORS + 2, 4, path)?;
     if !name_cells.first().is_some_and(|c| c.to_ascii_lowercase().starts_with("frame")) {
         return Err(RecordingError::format(
             path,
@@ -237,6 +290,13 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
         }
     }
     let m = names.len();
+    if m > MAX_SENSORS {
+        return Err(RecordingError::format(
+            path,
+            Location::Line(4),
+            format!("{m} marker names: more than the {MAX_SENSORS} a recording may hold"),
+        ));
+    }
 
     if let Some(h) = header_count("NumMarkers") {
         if h != m as f64 {
@@ -249,35 +309,45 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
 
     // Line 5: coordinate labels (X1 Y1 Z1 ...), when present.
     let mut data_from = 5;
-    if let Some(l5) = lines.get(4) {
-        let c = cells_of(l5, tabbed);
-        let labels: Vec<&str> = c.iter().copied().filter(|s| !s.is_empty()).collect();
-        if labels.first().is_some_and(|s| s.starts_with(['X', 'x'])) {
+    if let Some(l5) = lines.clone().nth(4) {
+        let mut labels = cells_of(l5, tabbed).filter(|s| !s.is_empty()).peekable();
+        if labels.peek().is_some_and(|s| s.starts_with(['X', 'x'])) {
             data_from = 6;
-            if labels.len() != 3 * m {
+            let count = labels.count();
+            if count != 3 * m {
                 issues.raise(
                     Location::Line(5),
-                    format!("coordinate row labels {} columns, the name row {m} markers", labels.len()),
+                    format!("coordinate row labels {count} columns, the name row {m} markers"),
                 )?;
             }
         }
     }
 
-    // Data rows.
+    // Data rows: the samples of every row that may be one are counted against the budget and
+    // reserved at once (a short row costs as much memory as a full one).
+    let data_lines = || lines.clone().enumerate().skip(data_from - 1);
+    let candidate_rows = data_lines().filter(|(_, l)| !l.trim().is_empty()).count();
+    check_sample_budget(path, Location::Line(4), text.len(), candidate_rows, m)?;
+    let rate_header = header("DataRate").and_then(|(_, v)| v.parse::<f64>().ok()).filter(|r| r.is_finite() && *r > 0.0);
     let mut rec = Recording::new(names, 0, 0.0);
+    rec.reserve_frames(candidate_rows);
     let mut row = Vec::with_capacity(m);
-    let mut times = Vec::new();
+    // The times are needed only to find the rate when the header has none.
+    let mut times = Vec::with_capacity(if rate_header.is_none() { candidate_rows } else { 0 });
+    let mut rows = 0usize;
+    let mut implausible = Implausible::default();
     let (mut short, mut extra, mut partial, mut jumps) =
         (RowIssue::default(), RowIssue::default(), RowIssue::default(), RowIssue::default());
     let mut prev_frame: Option<i64> = None;
-    for (idx, line) in lines.iter().enumerate().skip(data_from - 1) {
+    for (idx, line) in data_lines() {
         let n = idx + 1;
         if line.trim().is_empty() {
             continue;
         }
-        let c = cells_of(line, tabbed);
-        let number = |col: usize, what: &str| -> Result<f64, RecordingError> {
-            let cell = c.get(col).copied().unwrap_or("");
+        let cell_count = cells_of(line, tabbed).count();
+        let mut c = cells_of(line, tabbed);
+        let number = |cell: Option<&str>, col: usize, what: &str| -> Result<f64, RecordingError> {
+            let cell = cell.unwrap_or("");
             match parse_cell(cell) {
                 Some(Ok(v)) if v.is_finite() => Ok(v),
                 _ => Err(RecordingError::format(
@@ -287,7 +357,7 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
                 )),
             }
         };
-        let frame_f = number(0, "frame number")?;
+        let frame_f = number(c.next(), 0, "frame number")?;
         if frame_f.fract() != 0.0 || frame_f.abs() > 1e15 {
             return Err(RecordingError::format(
                 path,
@@ -296,7 +366,11 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
             ));
         }
         let frame = frame_f as i64;
-        times.push(number(1, "time")?);
+        let time = number(c.next(), 1, "time")?;
+        if rate_header.is_none() {
+            times.push(time);
+        }
+        rows += 1;
         if let Some(p) = prev_frame.filter(|&p| p.checked_add(1) != Some(frame)) {
             if issues.strict {
                 issues.raise(Location::Line(n), format!("frame {frame} follows frame {p}"))?;
@@ -309,14 +383,14 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
         prev_frame = Some(frame);
 
         let width = 2 + 3 * m;
-        if c.len() < width {
-            let absent = (width - c.len()).div_ceil(3);
+        if cell_count < width {
+            let absent = (width - cell_count).div_ceil(3);
             if issues.strict {
-                issues.raise(Location::Line(n), format!("row has {} cells, the name row needs {width}", c.len()))?;
+                issues.raise(Location::Line(n), format!("row has {cell_count} cells, the name row needs {width}"))?;
             }
             short.note(n, absent);
         }
-        let beyond = c.iter().skip(width).filter(|s| !s.is_empty()).count();
+        let beyond = cells_of(line, tabbed).skip(width).filter(|s| !s.is_empty()).count();
         if beyond > 0 {
             if issues.strict {
                 issues.raise(
@@ -324,14 +398,14 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
                     format!("row has {beyond} non-blank cells beyond the {m} named markers"),
                 )?;
             }
-            extra.note(n, c.len() - width);
+            extra.note(n, cell_count - width);
         }
         row.clear();
         for k in 0..m {
             let mut xyz = [None; 3];
             for (j, v) in xyz.iter_mut().enumerate() {
                 let col = 2 + 3 * k + j;
-                let cell = c.get(col).copied().unwrap_or("");
+                let cell = c.next().unwrap_or("");
                 *v = match parse_cell(cell) {
                     None => None,
                     Some(Ok(x)) => Some(x).filter(|x| x.is_finite()),
@@ -345,7 +419,9 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
                 };
             }
             row.push(match xyz {
-                [Some(x), Some(y), Some(z)] => Sample::at(DVec3::new(x, y, z) * units_m),
+                [Some(x), Some(y), Some(z)] => {
+                    implausible.check(Sample::at(DVec3::new(x, y, z) * units_m), || Location::LineColumn(n, 3 + 3 * k))
+                }
                 [None, None, None] => Sample::MISSING,
                 _ => {
                     if issues.strict {
@@ -361,7 +437,6 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
         }
         rec.push_frame(&row);
     }
-    let rows = times.len();
 
     // Repairs seen on rows, once each.
     if short.rows > 0 {
@@ -389,6 +464,7 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
             jumps.first_line, jumps.rows
         ));
     }
+    issues.warnings.extend(implausible.warning());
     if let Some(h) = header_count("NumFrames") {
         if h != rows as f64 {
             issues.raise(Location::Line(3), format!("header says NumFrames {h}, but the file has {rows} rows"))?;
@@ -396,7 +472,7 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
     }
 
     // Rate: DataRate, else the time column.
-    let rate = match header("DataRate").and_then(|(_, v)| v.parse::<f64>().ok()).filter(|r| r.is_finite() && *r > 0.0) {
+    let rate = match rate_header {
         Some(r) => r,
         None => {
             let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0).collect();
@@ -416,7 +492,7 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
 
     rec.rate_hz = rate;
     rec.source_units = units;
-    rec.up = UpAxis::Y;
+    rec.up = up.unwrap_or(UpAxis::Y);
     rec.metadata.insert("format".into(), "trc".into());
     if let Some(name) = first.get(3).filter(|s| !s.is_empty()) {
         rec.metadata.insert("trc.file".into(), name.to_string());
@@ -428,8 +504,8 @@ pub fn read_trc_str_with(text: &str, path: &Path, policy: TrcPolicy) -> Result<R
 }
 
 /// Writes a TRC file: tab-separated, LF line ends, in the recording's source units when they are
-/// m, cm or mm (else mm), missing samples as blank cells. Orientations are not representable and
-/// are dropped.
+/// m, cm or mm (else mm), missing samples as blank cells, the up axis as `up=` on line 1 (see the
+/// module docs). Orientations are not representable and are dropped.
 pub fn write_trc(path: &Path, rec: &Recording) -> Result<(), RecordingError> {
     let text = encode_trc(rec, path)?;
     std::fs::write(path, text).map_err(|e| RecordingError::io(path, e))
@@ -455,7 +531,7 @@ pub fn encode_trc(rec: &Recording, path: &Path) -> Result<String, RecordingError
     let mut out = String::with_capacity(64 + frames * (16 + m * 3 * 14));
     let first = rec.first_frame;
     // Writing to a String cannot fail; the results are ignored.
-    let _ = writeln!(out, "PathFileType\t4\t(X/Y/Z)\t{file_name}");
+    let _ = writeln!(out, "PathFileType\t4\t(X/Y/Z)\t{file_name}\tup={}", up_axis_name(rec.up));
     out.push_str(
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames\n",
     );
