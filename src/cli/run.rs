@@ -355,6 +355,10 @@ fn run_recording(
     if let Some(up) = args.up {
         recording.up = up;
     }
+    // What the reader repaired or refused (implausible coordinates, short rows) is said once here.
+    for warning in recording.metadata.get("warnings").map_or("", String::as_str).lines() {
+        eprintln!("warning: {}: {warning}", job.recording.display());
+    }
     let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
     let calibration = super::calibrate::for_run(
         args.calibration.as_deref(),
