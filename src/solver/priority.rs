@@ -54,49 +54,25 @@
 //! hierarchy is solved again; until no new violation. A step in which no limit binds runs exactly
 //! one pass of the same code, so it is bit-identical to a step without limits.
 //!
-//! Baerlocher & Boulic start every step's loop with every dof free. Then a dof that rests on its
-//! limit (where the previous clamped step left it) and that the tasks keep pushing outward costs a
-//! whole extra pass each iteration, only to be clamped again: on the clarinet-shaped benchmark that
-//! was 80 % of all clamps and 0.9 extra passes per step. So a step starts with the movable dofs that
-//! rest exactly on a limit *held* there (an active-set warm start that depends only on `q` and the
-//! limits, so identical inputs still give identical outputs), and its first pass decides, for each
-//! held dof, whether to release it for the next pass:
+//! As in Baerlocher & Boulic, every step's loop starts with every dof free, including those that
+//! rest on a limit: the step is then a function of the levels and the limits only, and continuous
+//! in `q` wherever the free pass respects the limits. (Holding the dofs that rest exactly on a limit
+//! saved passes but made the step jump between `q = limit` and `q = limit + 1e-300`, and it left
+//! redundant joints stuck on their limits when nothing pulled them off.)
 //!
-//! - its free step is predicted to first order from that pass (see `PrioritySolver::predict_level`);
-//!   released only when the prediction points inside the range, since otherwise the loop would
-//!   clamp it right back;
-//! - and its Lagrange multiplier must say that moving it inward improves the first level that
-//!   would feel the motion the free dofs cannot compensate (see `PrioritySolver::release_held`). A
-//!   held dof that only a lower level, or only the posture term, would like to move stays held when
-//!   a higher level would lose by it: releasing such a dof on the prediction alone made an
-//!   unreachable reach oscillate by a fraction of a milliradian at a limit, step after step.
-//!   When no task level feels the motion, the posture term decides the same way. That has a cost,
-//!   measured on the bench: holding such a dof can leave a damped lower level worse conditioned,
-//!   and 23 frames in 3000 ended capped a millimetre or so beyond a level-4 tolerance, against 12
-//!   with an all-free start. Letting the prediction alone decide there brought the chattering back.
+//! One shortcut remains. When a pass takes dofs past a limit and the null space `N` left below
+//! every level moves each of them freely enough, stopping them at their limits costs no level
+//! anything, and the next pass's answer is this pass's step plus the least motion in `N` that stops
+//! them (see `PrioritySolver::clamp_in_null_space`). That holds when the levels are solved without
+//! damping, so under continuous damping the shortcut is taken only when a bound proves that no
+//! level is damped before or after the clamp (`PrioritySolver::clamp_leaves_levels_undamped`:
+//! each level's smallest informative singular value, minus the most that removing the clamped
+//! dofs' directions can lower it, stays above the damping region and the rank threshold); every
+//! other clamp costs a pass. Under constant damping (the one-level baseline), which damps every
+//! direction, the shortcut is never taken. So the step is Baerlocher & Boulic's loop, to rounding.
 //!
-//! When every dof the test releases is one that no level feels (the free dofs compensate its
-//! motion on every level, so only the posture term asked for it), the release needs no second
-//! pass: the hierarchy with those dofs free has the same optima plus their compensated directions,
-//! so its answer is the first pass's step plus the posture term's least-squares motion along those
-//! directions (see
-//! `PrioritySolver::release_into_null_space`; exact without damping). On the clarinet-shaped
-//! benchmark such releases were 15 % of all steps, each a whole extra pass. When that motion would
-//! take a dof past a limit, those dofs are stopped in the null space the release left (as below for
-//! a clamp), or else the loop solves the hierarchy again with the released dofs free.
-//!
-//! Likewise for a clamp: when a pass (that released nothing) takes dofs past a limit, and the null
-//! space `N` left below every level moves each of them freely enough, stopping them at their limits
-//! costs no level anything, and the next pass's answer is this pass's step plus the least motion in
-//! `N` that stops them (see `PrioritySolver::clamp_in_null_space`; exact without damping, and every
-//! level's motion stays that of the pass). That saved a further 8 % of all steps on the benchmark.
-//! A dof that the levels hold more firmly goes to the full pass, whose damping then decides.
-//! Under constant damping (the one-level baseline), which damps every direction, neither shortcut
-//! is taken: every release and clamp costs a pass, as in Baerlocher & Boulic.
-//!
-//! After the first pass the loop only adds clamps, so it ends within `n + 2` passes (`n + 1` when no
-//! dof starts on a limit, which is Baerlocher & Boulic's loop exactly). Every pass is an exact solve
-//! of the hierarchy with its clamped set, and so, without damping, is every step.
+//! The loop only adds clamps, so it ends within `n + 1` passes. Every pass is an exact solve of the
+//! hierarchy with its clamped set.
 
 use super::linalg;
 use super::stack::TaskStack;
@@ -217,14 +193,11 @@ impl Default for StepParams {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub struct StepInfo {
-    /// Solves of the whole hierarchy: 1 when no limit bound (or every dof held on its limit stayed
-    /// there), one more per round of clamping or releasing.
+    /// Solves of the whole hierarchy: 1 when no limit bound (or a null-space clamp settled the
+    /// first pass's violations), one more per round of clamping.
     pub passes: usize,
-    /// Degrees of freedom on a limit in the final pass: held there from the start or clamped.
+    /// Degrees of freedom clamped on a limit in the final pass.
     pub clamped: usize,
-    /// Held dofs released into the posture term's null space without another pass (no level felt
-    /// them; see the module docs, "Joint limits").
-    pub released_in_null_space: usize,
     /// Dofs clamped by a motion in the null space of every level instead of another pass (see the
     /// module docs, "Joint limits").
     pub clamped_in_null_space: usize,
@@ -392,89 +365,6 @@ impl Basis {
     }
 }
 
-/// The state of a step's held start: which dofs rest on a limit and, during the first pass, the
-/// prediction and multiplier test that decide whether each is released (see
-/// [`PrioritySolver::step`]). Scratch only, sized on first use.
-#[derive(Debug, Clone, Default)]
-struct Release {
-    /// The step's held dofs: the movable dofs resting exactly on a limit when the step began, which
-    /// its first pass keeps there (see [`PrioritySolver::step`]).
-    held: Vec<usize>,
-    /// Per held dof (`held.len() x n`): the motion `d` that moves it by one unit inward-or-outward
-    /// while the free dofs compensate for it on the levels solved so far (undamped), so `d / |d|^2`
-    /// is its column of the projector with that dof free.
-    direction: Vec<f64>,
-    /// Per held dof and level (`held.len() x levels`): that level's share of the first-order
-    /// prediction of the dof's step with it free (see [`PrioritySolver::predict_level`]).
-    share: Vec<f64>,
-    /// Per held dof: the posture term's share of that prediction.
-    posture_share: Vec<f64>,
-    /// Whether the current pass predicts the held dofs' free steps (the first pass of a step that
-    /// holds any), and whether a level was solved on a path that cannot (then all are released).
-    predicting: bool,
-    failed: bool,
-    /// A level's motion `J_i d` along a held dof's direction, and the coefficients of its
-    /// compensation along an eigen-path level's directions (`m` each).
-    motion: Vec<f64>,
-    coefficients: Vec<f64>,
-    /// Per held dof: whether its `d` is still `e_j` (no level has compensated it yet).
-    pristine: Vec<bool>,
-    /// Per held dof (`held.len() x rows`): every level's motion `J_i d` that the free dofs
-    /// could not compensate (with `d` after that level's compensation).
-    uncompensated: Vec<f64>,
-    /// Linearised residual `dx - J dq` of every row after the first pass (`rows`), formed level by
-    /// level on demand (`residual_formed`, one flag per level).
-    residual: Vec<f64>,
-    residual_formed: Vec<bool>,
-    /// Indices (into `held`) of the dofs the release test released, and whether no level feels any
-    /// of them (then their release is the posture term's alone, and
-    /// `PrioritySolver::release_into_null_space` can solve it without another pass).
-    released: Vec<usize>,
-    unfelt_only: bool,
-    /// Scratch of that release: the normal matrix of the released dofs' directions and its factor
-    /// (`released^2` each), its right side (`released`), and the candidate step (`n`).
-    normal: Vec<f64>,
-    factor: Vec<f64>,
-    right_side: Vec<f64>,
-    candidate: Vec<f64>,
-    /// Rows and levels of the stack in the current step.
-    rows: usize,
-    levels: usize,
-}
-
-impl Release {
-    /// Sets up a pass: the first one of a step that holds dofs predicts (every direction starts as
-    /// `e_j`), the others do not.
-    fn begin_pass(&mut self, first: bool, stack: &TaskStack) {
-        let (n, held) = (stack.n(), self.held.len());
-        self.predicting = first && held > 0;
-        self.failed = false;
-        if !self.predicting {
-            return;
-        }
-        self.rows = stack.levels().last().map_or(0, |l| l.first_row + l.row_count);
-        self.levels = stack.levels().len();
-        grow(&mut self.direction, held * n, 0.0);
-        grow(&mut self.share, held * self.levels, 0.0);
-        grow(&mut self.posture_share, held, 0.0);
-        grow(&mut self.pristine, held, true);
-        grow(&mut self.uncompensated, held * self.rows, 0.0);
-        grow(&mut self.residual, self.rows, 0.0);
-        self.direction[..held * n].fill(0.0);
-        for (k, &j) in self.held.iter().enumerate() {
-            self.direction[k * n + j] = 1.0;
-        }
-        self.posture_share[..held].fill(0.0);
-        self.pristine[..held].fill(true);
-        self.released.clear();
-        self.released.reserve(held);
-        grow(&mut self.normal, held * held, 0.0);
-        grow(&mut self.factor, held * held, 0.0);
-        grow(&mut self.right_side, held, 0.0);
-        grow(&mut self.candidate, n, 0.0);
-    }
-}
-
 /// What is known of a new basis vector's orthogonality to the level's earlier ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Orthogonality {
@@ -483,27 +373,6 @@ enum Orthogonality {
     /// Orthogonal to working precision by construction.
     Known,
 }
-
-/// How a level was solved, for [`PrioritySolver::predict_level`].
-#[derive(Debug, Clone, Copy)]
-enum LevelSolve {
-    /// `self.factor` holds the Cholesky factor of the level's Gram matrix.
-    Cholesky,
-    /// `self.directions`, `self.eigenvectors` and `self.sigma` hold its singular triplets; those at
-    /// or above `threshold` and `noise` span its projector.
-    Eigen { threshold: f64, noise: f64 },
-    /// Solved through `Jt^T Jt` (more rows than dofs): no prediction, every held dof is released.
-    Normal,
-}
-
-/// A held dof's multiplier on a level counts when the level's residual has more than this component
-/// (metres or radians, in the level's weighted units) along the motion the free dofs cannot
-/// compensate: a nanometre, far above the rounding of a met level's linearised residual.
-const MULTIPLIER_SIGNIFICANT: f64 = 1e-9;
-/// ... and when that motion is real: above a tenth of the default rank threshold (task units per
-/// radian or metre), well above the rounding left by compensating a column the free dofs can
-/// compensate (around `1e-11`).
-const UNCOMPENSATED_SIGNIFICANT: f64 = 1e-7;
 
 /// Most dofs [`PrioritySolver::clamp_in_null_space`] clamps at once; more go to a full pass.
 const ARRIVAL_MAX: usize = 8;
@@ -544,6 +413,30 @@ fn clamp_past_limits(
         added += 1;
     }
     added
+}
+
+/// For a level solved on the Cholesky path, whose Gram matrix `gram` (`m x m`) is kept, a lower
+/// bound of its smallest singular value sharper than the shift `tau` that the path proved:
+/// `sigma_min^2 = 1 / |G^-1|_2 >= 1 / trace(G^-1)`, from a factorisation of `G` (`O(m^3)`, in
+/// scratch of at least `m^2` and `m` entries). `-inf` when `G` does not factorise.
+fn cholesky_level_floor(gram: &[f64], m: usize, factor: &mut [f64], scratch: &mut [f64]) -> f64 {
+    let factor = &mut factor[..m * m];
+    if !linalg::cholesky(gram, m, 0.0, factor) {
+        return f64::NEG_INFINITY;
+    }
+    let unit = &mut scratch[..m];
+    let mut trace = 0.0;
+    for k in 0..m {
+        unit.fill(0.0);
+        unit[k] = 1.0;
+        linalg::cholesky_solve(factor, m, unit);
+        trace += unit[k];
+    }
+    if trace > 0.0 {
+        1.0 / trace.sqrt()
+    } else {
+        f64::NEG_INFINITY
+    }
 }
 
 /// Grows `v` to at least `len` entries (never shrinks, never reallocates once large enough).
@@ -615,8 +508,12 @@ pub struct PrioritySolver {
     gs_coefficients: Vec<f64>,
     /// A left singular vector `Jt v / sigma` (`m`).
     left: Vec<f64>,
-    /// The held start of the clamping loop and its release test (see [`Release`]).
-    release: Release,
+    /// Per level: a lower bound of its smallest singular value above the noise (the Cholesky path's
+    /// shift `tau`, or the smallest informative value of the eigen and normal paths; infinite for a
+    /// level without rows) and its rank threshold, for the damping gate of
+    /// [`PrioritySolver::clamp_in_null_space`].
+    sigma_floor: Vec<f64>,
+    level_threshold: Vec<f64>,
     /// Scratch of a clamp solved in the null space (see [`PrioritySolver::clamp_in_null_space`]).
     arrival: Arrival,
 }
@@ -633,9 +530,6 @@ struct Arrival {
     factor: Vec<f64>,
     right_side: Vec<f64>,
     candidate: Vec<f64>,
-    /// The pass's step while a release is tried with clamps (`n`), and `(D D^T)^-1 D e_k` (`n`).
-    saved: Vec<f64>,
-    gamma: Vec<f64>,
 }
 
 impl PrioritySolver {
@@ -674,18 +568,16 @@ impl PrioritySolver {
         grow(&mut self.compensated, max_rows, 0.0);
         grow(&mut self.solution, max_rows, 0.0);
         grow(&mut self.gs_coefficients, max_rows, 0.0);
-        grow(&mut self.release.motion, max_rows, 0.0);
         grow(&mut self.arrival.columns, ARRIVAL_MAX * n, 0.0);
         grow(&mut self.arrival.normal, ARRIVAL_MAX * ARRIVAL_MAX, 0.0);
         grow(&mut self.arrival.factor, ARRIVAL_MAX * ARRIVAL_MAX, 0.0);
         grow(&mut self.arrival.right_side, ARRIVAL_MAX, 0.0);
         grow(&mut self.arrival.candidate, n, 0.0);
-        grow(&mut self.arrival.saved, n, 0.0);
-        grow(&mut self.arrival.gamma, n, 0.0);
         // A pass clamps at most n dofs, and the null-space motion at most n more.
         self.arrival.set.clear();
         self.arrival.set.reserve(2 * n);
-        grow(&mut self.release.coefficients, max_rows, 0.0);
+        grow(&mut self.sigma_floor, levels, 0.0);
+        grow(&mut self.level_threshold, levels, 0.0);
         if max_rows > n {
             grow(&mut self.normal, n * n, 0.0);
             grow(&mut self.normal_vectors, n * n, 0.0);
@@ -707,7 +599,7 @@ impl PrioritySolver {
     /// Writes the step to `dq_out` and the new values to `q_out`. A clamped dof gets `q_out` exactly
     /// at its limit (and `dq_out = limit - q`); every movable dof ends in `[lo, hi]` (when `lo <= hi`;
     /// an inverted pair clamps to `lo`), so every `q_out` is inside its limits when `q` was. A dof
-    /// resting exactly on a limit starts held there (see the module docs, "Joint limits").
+    /// resting exactly on a limit starts free like every other (see the module docs, "Joint limits").
     /// Non-finite `q`, Jacobian, error or posture (or a step that overflows) gives `dq = 0`,
     /// `q_out = q` and `finite: false`.
     ///
@@ -753,43 +645,25 @@ impl PrioritySolver {
             return self.reject(q, dq_out, q_out);
         }
 
-        // Dofs resting exactly on a limit (where a previous clamped step left them) start held there.
+        // Every dof starts free, as in Baerlocher & Boulic: the step is then a function of the
+        // levels and the limits alone, continuous in `q` wherever the free pass respects the limits
+        // (a start that held the dofs resting on a limit made it depend on whether `q` sat exactly
+        // there).
         self.clamped[..n].fill(false);
-        self.release.held.clear();
-        for j in 0..n {
-            let on_limit = q[j] == lo[j] || q[j] == hi[j];
-            if movable[j] && on_limit && lo[j] <= q[j] && q[j] <= hi[j] {
-                self.clamped[j] = true;
-                self.clamp_value[j] = q[j];
-                self.release.held.push(j);
-            }
-        }
-        // The null-space shortcuts of the clamping loop give the next pass's answer when the levels
-        // are solved exactly (continuous damping acts only near a singularity); constant damping,
-        // the classical baseline, damps every direction, so it keeps Baerlocher & Boulic's passes.
+        // The null-space clamp gives the next pass's answer when no level is damped, before or after
+        // the clamp; constant damping, the classical baseline, damps every direction, so it keeps
+        // Baerlocher & Boulic's passes, and continuous damping is checked level by level.
         let shortcuts = match params.damping {
             Damping::Continuous { .. } => true,
             Damping::Constant(lambda) => lambda == 0.0,
         };
         let mut passes = 0;
-        let mut released_in_null_space = 0;
         let mut clamped_in_null_space = 0;
         loop {
             passes += 1;
-            self.release.begin_pass(passes == 1, stack);
             self.solve_pass(stack, q, movable, posture_dq, params);
             if !self.dq[..n].iter().all(|v| v.is_finite()) {
                 return self.reject(q, dq_out, q_out);
-            }
-            let released = if self.release.predicting { self.release_held(stack, q, lo, posture_dq) } else { 0 };
-            if shortcuts && released > 0 && self.release.unfelt_only {
-                if let Some(target) = posture_dq {
-                    if self.release_into_null_space(q, lo, target) && self.settle_release(q, lo, hi, movable) {
-                        released_in_null_space = released;
-                        clamped_in_null_space += self.arrival.set.len();
-                        break;
-                    }
-                }
             }
             self.arrival.set.clear();
             let violations = clamp_past_limits(
@@ -802,15 +676,14 @@ impl PrioritySolver {
                 &mut self.clamp_value,
                 &mut self.arrival.set,
             );
-            if shortcuts && violations > 0 && released == 0 && self.clamp_in_null_space(q, lo, hi, movable, false) {
+            if violations == 0 {
+                break;
+            }
+            if shortcuts && self.clamp_in_null_space(stack, q, lo, hi, movable, params) {
                 clamped_in_null_space += self.arrival.set.len();
                 break;
             }
-            // After the first pass every round clamps at least one of the n dofs, so this ends within
-            // n + 2 passes (n + 1 when no dof starts on a limit).
-            if violations == 0 && released == 0 {
-                break;
-            }
+            // Every round clamps at least one more of the n dofs, so this ends within n + 1 passes.
         }
         let clamped_count = self.clamped[..n].iter().filter(|&&c| c).count();
 
@@ -826,7 +699,7 @@ impl PrioritySolver {
                 q_out[j] = q[j];
             }
         }
-        StepInfo { passes, clamped: clamped_count, released_in_null_space, clamped_in_null_space, finite: true }
+        StepInfo { passes, clamped: clamped_count, clamped_in_null_space, finite: true }
     }
 
     /// The answer to non-finite input or output: no motion.
@@ -834,7 +707,7 @@ impl PrioritySolver {
         self.solved_levels = 0;
         dq_out.fill(0.0);
         q_out.copy_from_slice(q);
-        StepInfo { passes: 0, clamped: 0, released_in_null_space: 0, clamped_in_null_space: 0, finite: false }
+        StepInfo { passes: 0, clamped: 0, clamped_in_null_space: 0, finite: false }
     }
 
     /// One solve of the whole hierarchy with the current clamped set; leaves the step in `self.dq`.
@@ -860,15 +733,11 @@ impl PrioritySolver {
             let m = rows.row_count;
             self.gram_offset[level + 1] = self.gram_offset[level] + m * m;
             let (rank, sigma_min) = if m == 0 || n == 0 {
+                self.sigma_floor[level] = f64::INFINITY;
+                self.level_threshold[level] = 0.0;
                 (0, f64::INFINITY)
             } else {
-                let jacobian = stack.level_jacobian(level);
-                let (rank, sigma_min, solve) =
-                    self.solve_level(level, jacobian, stack.level_error(level), m, n, params);
-                if self.release.predicting {
-                    self.predict_level(level, jacobian, rows.first_row, m, n, solve);
-                }
-                (rank, sigma_min)
+                self.solve_level(level, stack.level_jacobian(level), stack.level_error(level), m, n, params)
             };
             self.rank[level] = rank;
             self.level_rows[level] = m;
@@ -884,18 +753,12 @@ impl PrioritySolver {
             }
             self.basis.project_out(posture);
             linalg::axpy(1.0, posture, &mut self.dq[..n]);
-            // With a held dof free, the posture term would move it by about `d . target / |d|^2`.
-            if self.release.predicting {
-                for (k, d) in self.release.direction.chunks_exact(n).take(self.release.held.len()).enumerate() {
-                    self.release.posture_share[k] = linalg::dot(d, target) / linalg::dot(d, d);
-                }
-            }
         }
     }
 
     /// Solves one level of `m > 0` rows into `self.dq` and extends the basis; returns the level's
-    /// rank, its smallest singular value (NaN: left to [`PrioritySolver::level_sigma_min`]) and the
-    /// path that solved it.
+    /// rank and its smallest singular value (NaN: left to [`PrioritySolver::level_sigma_min`]), and
+    /// records its `sigma_floor` and `level_threshold`.
     fn solve_level(
         &mut self,
         level: usize,
@@ -904,7 +767,7 @@ impl PrioritySolver {
         m: usize,
         n: usize,
         params: &StepParams,
-    ) -> (usize, f64, LevelSolve) {
+    ) -> (usize, f64) {
         // What is left to do after the levels above (and the clamped dofs) moved: dx - J dq.
         let compensated = &mut self.compensated[..m];
         linalg::mat_vec(jacobian, n, &self.dq[..n], compensated);
@@ -969,320 +832,69 @@ impl PrioritySolver {
         let cholesky_path = !short_row && linalg::cholesky(gram, m, -(tau * tau), factor);
         if cholesky_path {
             self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]].copy_from_slice(gram);
-            (self.solve_level_cholesky(m, n, constant_lambda_squared), f64::NAN, LevelSolve::Cholesky)
+            // Every singular value exceeds tau, which bounds the rank threshold from above.
+            self.sigma_floor[level] = tau;
+            self.level_threshold[level] = threshold_bound;
+            (self.solve_level_cholesky(m, n, constant_lambda_squared), f64::NAN)
         } else if m > n {
-            let (rank, sigma_min) = self.solve_level_normal(m, n, params, noise);
-            (rank, sigma_min, LevelSolve::Normal)
+            let (rank, floor, threshold) = self.solve_level_normal(m, n, params, noise);
+            self.sigma_floor[level] = floor;
+            self.level_threshold[level] = threshold;
+            // The smallest singular value of an `m x n` level with `m > n` is 0.
+            (rank, 0.0)
         } else {
-            let (rank, sigma_min, threshold) = self.solve_level_eigen(m, n, params, noise);
-            (rank, sigma_min, LevelSolve::Eigen { threshold, noise })
+            let (rank, sigma_min, floor, threshold) = self.solve_level_eigen(m, n, params, noise);
+            self.sigma_floor[level] = floor;
+            self.level_threshold[level] = threshold;
+            (rank, sigma_min)
         }
     }
 
-    /// While a pass holds dofs on their limits: extends, for each held dof, the prediction of its step
-    /// if it were free by this level's contribution, and its compensating direction by this level.
-    ///
-    /// With the held dof `j` free, level `i`'s restricted Jacobian would gain the column
-    /// `J_i P'_(i-1) e_j`, where `P'_(i-1) e_j = d / |d|^2` for the direction `d` (`d_j = 1`) that the
-    /// free dofs make compensate `j`'s motion on the levels above (undamped, with this pass's
-    /// pseudo-inverses). The level's min-norm solution `Jt^T lambda` (`lambda`, its dual, in
-    /// `self.solution`) would then move `j` by about `(J_i d) . lambda / |d|^2`, to first order in
-    /// the change that freeing `j` makes to the level. The sum over the levels and the posture term
-    /// is the prediction; only its sign is used, and a wrong one costs a pass, never a limit.
-    fn predict_level(
-        &mut self,
-        level: usize,
-        jacobian: &[f64],
-        first_row: usize,
-        m: usize,
-        n: usize,
-        solve: LevelSolve,
-    ) {
-        if matches!(solve, LevelSolve::Normal) {
-            self.release.failed = true;
-            return;
-        }
-        let jacobian = &jacobian[..m * n];
-        let restricted = &self.restricted_jacobian[..m * n];
-        let levels = self.release.levels;
-        let rows = self.release.rows;
-        for (k, &j) in self.release.held.iter().enumerate() {
-            let d = &mut self.release.direction[k * n..(k + 1) * n];
-            let c = &mut self.release.motion[..m];
-            let uncompensated = &mut self.release.uncompensated[k * rows + first_row..][..m];
-            // Until a level has compensated it, `d` is `e_j` and its motion is column `j`.
-            let pristine = self.release.pristine[k];
-            if pristine {
-                for (ci, row) in c.iter_mut().zip(jacobian.chunks_exact(n)) {
-                    *ci = row[j];
-                }
-                if c.iter().all(|&v| v == 0.0) {
-                    self.release.share[k * levels + level] = 0.0;
-                    uncompensated.fill(0.0);
-                    continue;
-                }
-                self.release.pristine[k] = false;
-            } else {
-                linalg::mat_vec(jacobian, n, d, c);
-            }
-            let weight = if pristine { 1.0 } else { 1.0 / linalg::dot(d, d) };
-            self.release.share[k * levels + level] = weight * linalg::dot(c, &self.solution[..m]);
-            // d -= pinv(Jt) c, the free dofs' compensation of this level's motion, which leaves the
-            // level moving by `J_i d - Jt_i pinv(Jt_i) c` (since `J_i x = Jt_i x` for `x` in the
-            // level's row space): nothing on the Cholesky path (full row rank), the components of
-            // `c` along the eigenvectors left out of the projector on the eigen path.
-            match solve {
-                LevelSolve::Cholesky => {
-                    linalg::cholesky_solve(&self.factor[..m * m], m, c);
-                    linalg::scale(-1.0, c);
-                    linalg::mat_t_vec_add(restricted, n, c, d);
-                    uncompensated.fill(0.0);
-                }
-                LevelSolve::Eigen { threshold, noise } => {
-                    // d -= sum over the projector's directions of w_k (u_k . c) / sigma_k^2: the
-                    // coefficients first, then one blocked pass over the directions (four per pass
-                    // over d, instead of one axpy of length n per direction).
-                    let directions = &self.directions[..m * n];
-                    let vectors = &self.eigenvectors[..m * m];
-                    let coefficients = &mut self.release.coefficients[..m];
-                    uncompensated.fill(0.0);
-                    for ((u, &sigma), a) in vectors.chunks_exact(m).zip(&self.sigma[..m]).zip(coefficients.iter_mut()) {
-                        let along = linalg::dot(u, c);
-                        if sigma >= threshold && sigma > noise {
-                            *a = -along / (sigma * sigma);
-                        } else {
-                            *a = 0.0;
-                            linalg::axpy(along, u, uncompensated);
-                        }
-                    }
-                    linalg::mat_t_vec_add(directions, n, coefficients, d);
-                }
-                LevelSolve::Normal => unreachable!("handled above"),
-            }
-        }
-    }
-
-    /// After a first pass that held dofs on their limits: releases (unclamps) each held dof whose
-    /// predicted free step points inside its range and whose inward motion would improve the first
-    /// level it affects. Returns the number released.
-    ///
-    /// The second test is the sign of the dof's Lagrange multiplier in the lexicographic problem:
-    /// moving the held dof inward by `t`, with the free dofs compensating on every level they can
-    /// (the direction `d`), changes level `k`'s squared residual `|r_k|^2` by `-2 t r_k . (J_k d)` to
-    /// first order, where `J_k d` is the motion they could not compensate. The first level where that
-    /// term is above rounding decides (then the posture term, `(target - dq) . d`); a dof that no
-    /// level cares about stays held, which changes nothing.
-    fn release_held(&mut self, stack: &TaskStack, q: &[f64], lo: &[f64], posture_dq: Option<&[f64]>) -> usize {
-        let n = stack.n();
-        let rows = self.release.rows;
-        let residual = &mut self.release.residual[..rows];
-        // A level's residual `dx - J dq` is formed the first time some held dof's uncompensated
-        // motion on it is significant; often that is no level, and then no residual is formed.
-        let formed = &mut self.release.residual_formed;
-        formed.clear();
-        formed.resize(stack.levels().len(), false);
-        let levels = self.release.levels;
-        let mut released = 0;
-        self.release.released.clear();
-        self.release.unfelt_only = !self.release.failed;
-        for (k, &j) in self.release.held.iter().enumerate() {
-            let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
-            let mut predicted = 0.0;
-            let mut improves = None;
-            let mut felt = false;
-            let uncompensated = &self.release.uncompensated[k * rows..(k + 1) * rows];
-            for (index, level) in stack.levels().iter().enumerate() {
-                let range = level.first_row..level.first_row + level.row_count;
-                let u = &uncompensated[range.clone()];
-                let motion = linalg::norm(u);
-                let significant = motion > UNCOMPENSATED_SIGNIFICANT;
-                felt |= significant;
-                if significant && !formed[index] {
-                    let level_residual = &mut residual[range.clone()];
-                    linalg::mat_vec(
-                        &stack.jacobian()[range.start * n..range.end * n],
-                        n,
-                        &self.dq[..n],
-                        level_residual,
-                    );
-                    for (r, e) in level_residual.iter_mut().zip(&stack.error()[range.clone()]) {
-                        *r = e - *r;
-                    }
-                    formed[index] = true;
-                }
-                let rate = if significant { linalg::dot(&residual[range], u) } else { 0.0 };
-                if significant && rate.abs() > MULTIPLIER_SIGNIFICANT * motion {
-                    improves = Some(rate * inward_sign > 0.0);
-                    // The level gains a direction it could not move in: its least-squares step
-                    // along `d` is `(r_k . u) / |u|^2`.
-                    predicted += rate / (motion * motion);
-                    break;
-                }
-                predicted += self.release.share[k * levels + index];
-            }
-            if improves.is_none() {
-                if let Some(target) = posture_dq {
-                    let d = &self.release.direction[k * n..(k + 1) * n];
-                    let rate: f64 = d.iter().zip(target).zip(&self.dq[..n]).map(|((d, t), x)| d * (t - x)).sum();
-                    if rate != 0.0 {
-                        improves = Some(rate * inward_sign > 0.0);
-                    }
-                }
-                predicted += self.release.posture_share[k];
-            }
-            let predicted_inward = predicted * inward_sign > 0.0;
-            let release = self.release.failed || (predicted_inward && improves == Some(true));
-            if release || !predicted.is_finite() {
-                self.clamped[j] = false;
-                released += 1;
-                self.release.released.push(k);
-                self.release.unfelt_only &= !felt && predicted.is_finite();
-            }
-        }
-        released
-    }
-
-    /// After a first pass whose release test released only dofs that no level feels (the posture
-    /// term alone asked for them): their motion added to the step, into `Release::candidate` (the
-    /// step itself is unchanged; [`Self::settle_release`] takes it). Returns false when that is not
-    /// possible: a released dof would move outward, or the candidate is not finite.
-    ///
-    /// A released dof `j` that no level feels has a direction `d` (`d_j = 1`, the rest the free
-    /// dofs' compensation, which lies in the row space of the levels solved) with `J_i d` below
-    /// [`UNCOMPENSATED_SIGNIFICANT`] on every level. Then the lexicographic optima with `j` free are
-    /// those with it held plus any multiple of `d`, and `d` is orthogonal to the null space `N` the
-    /// posture term used (`N` has no `j` component and is orthogonal to the row spaces). The
-    /// hierarchy's answer, the optimum nearest to the posture target, is therefore this pass's step
-    /// plus `d alpha` with `alpha = d . (target - dq) / |d|^2`, and with several such dofs
-    /// `D^T alpha` with `(D D^T) alpha = D (target - dq)` (`D D^T = I + Y Y^T` with `Y` their
-    /// compensations, positive definite). This is exact without damping; where a level damps
-    /// directions that the dof's column touches, the full pass would spread that level's damped
-    /// solution over `j` too, and this answer keeps it on the free dofs (both keep every priority).
-    fn release_into_null_space(&mut self, q: &[f64], lo: &[f64], target: &[f64]) -> bool {
-        let n = self.n;
-        let release = &mut self.release;
-        let count = release.released.len();
-        let dq = &self.dq[..n];
-        let normal = &mut release.normal[..count * count];
-        let right_side = &mut release.right_side[..count];
-        for (a, &ka) in release.released.iter().enumerate() {
-            let da = &release.direction[ka * n..(ka + 1) * n];
-            right_side[a] = linalg::dot(da, target) - linalg::dot(da, dq);
-            for (b, &kb) in release.released[..=a].iter().enumerate() {
-                let value = linalg::dot(da, &release.direction[kb * n..(kb + 1) * n]);
-                normal[a * count + b] = value;
-                normal[b * count + a] = value;
-            }
-        }
-        let factor = &mut release.factor[..count * count];
-        if !linalg::cholesky(normal, count, 0.0, factor) {
-            return false;
-        }
-        linalg::cholesky_solve(factor, count, right_side);
-        let candidate = &mut release.candidate[..n];
-        candidate.copy_from_slice(dq);
-        for (&k, &alpha) in release.released.iter().zip(right_side.iter()) {
-            let j = release.held[k];
-            let inward_sign = if q[j] == lo[j] { 1.0 } else { -1.0 };
-            // Outward (or NaN): the full pass, with every released dof free, decides instead.
-            let inward = alpha * inward_sign > 0.0;
-            if !inward {
-                return false;
-            }
-            linalg::axpy(alpha, &release.direction[k * n..(k + 1) * n], candidate);
-        }
-        linalg::all_finite(candidate)
-    }
-
-    /// Takes the step of [`Self::release_into_null_space`], stopping the dofs it takes past a limit
-    /// (left in `self.arrival.set`) by [`Self::clamp_in_null_space`] in the null space the release
-    /// left, `N + span(D)` (`D` the released dofs' directions, orthogonal to `N`). Returns whether
-    /// it did; else the step, the clamped set and the released dofs are as the pass and the release
-    /// test left them, and the loop solves the hierarchy again.
-    fn settle_release(&mut self, q: &[f64], lo: &[f64], hi: &[f64], movable: &[bool]) -> bool {
-        let n = self.n;
-        self.arrival.saved[..n].copy_from_slice(&self.dq[..n]);
-        self.dq[..n].copy_from_slice(&self.release.candidate[..n]);
-        self.arrival.set.clear();
-        clamp_past_limits(
-            q,
-            lo,
-            hi,
-            &self.dq[..n],
-            movable,
-            &mut self.clamped,
-            &mut self.clamp_value,
-            &mut self.arrival.set,
-        );
-        if self.arrival.set.is_empty() || self.clamp_in_null_space(q, lo, hi, movable, true) {
-            return true;
-        }
-        self.dq[..n].copy_from_slice(&self.arrival.saved[..n]);
-        for &j in &self.arrival.set {
-            self.clamped[j] = false;
-        }
-        self.arrival.set.clear();
-        false
-    }
-
-    /// After a pass that clamped the dofs of `self.arrival.set` (and released none): stops them at
-    /// their limits by a motion in the null space `N` of every level instead of another pass, when
-    /// `N` can absorb it; returns whether it did (else the clamped set is as the pass left it and
-    /// the loop solves the hierarchy again).
+    /// After a pass that clamped the dofs of `self.arrival.set`: stops them at their limits by a
+    /// motion in the null space `N` of every level instead of another pass, when `N` can absorb it
+    /// and no level is damped before or after the clamp; returns whether it did (else the clamped
+    /// set is as the pass left it and the loop solves the hierarchy again).
     ///
     /// The pass's step `x` is the optimum of every level nearest to the posture target (or of least
     /// norm), and every optimum is `x + v` with `v` in `N`. Holding the set `E` at its limits (motion
     /// `delta` left to make on them) keeps the levels' optima whenever some `v` in `N` has
     /// `E^T v = delta`, and the hierarchy's answer with `E` clamped is then the nearest such optimum:
     /// `v = P_N E beta` with `(E^T P_N E) beta = delta` (`x - target` is orthogonal to `N`). That
-    /// is the next pass's result, exact without damping, for `2 r n` multiply-adds per clamped dof
-    /// (`P_N e_k = e_k - Q^T Q e_k`). It is used only while `E^T P_N E` keeps its eigenvalues above
-    /// [`ARRIVAL_FREEDOM`] (the null space moves each clamped dof at least that well, so `|v|` stays
-    /// within a few `|delta|`); a dof that the levels hold more firmly goes to the full pass, whose
-    /// damping then decides. When `v` takes other dofs past a limit, they join `E`.
-    ///
-    /// `after_release`: the step is a [`Self::release_into_null_space`] step, so the null space
-    /// is `N + span(D)`, whose projector adds `D^T (D D^T)^-1 D` (the factor of `D D^T` is in
-    /// `Release::factor`), and the released dofs may be clamped too.
+    /// is the next pass's result when the levels are solved without damping, for `2 r n`
+    /// multiply-adds per clamped dof (`P_N e_k = e_k - Q^T Q e_k`). It is used only while
+    /// `E^T P_N E` keeps its eigenvalues above [`ARRIVAL_FREEDOM`] (the null space moves each clamped
+    /// dof at least that well, so `|v|` stays within a few `|delta|`); a dof that the levels hold
+    /// more firmly goes to the full pass. When `v` takes other dofs past a limit, they join `E`.
+    /// [`Self::clamp_leaves_levels_undamped`] must also prove that neither the damping nor the rank
+    /// threshold acts on a level of either hierarchy: a damped level's answer is not an optimum of
+    /// that level, and a direction that the clamp takes below the threshold changes the optima, so
+    /// the argument above holds for neither.
     fn clamp_in_null_space(
         &mut self,
+        stack: &TaskStack,
         q: &[f64],
         lo: &[f64],
         hi: &[f64],
         movable: &[bool],
-        after_release: bool,
+        params: &StepParams,
     ) -> bool {
         let n = self.n;
         let arrivals = self.arrival.set.len();
         let basis = &self.basis.rows[..self.basis.len * n];
         let mut computed = 0;
-        let accepted = loop {
+        let mut accepted = loop {
             let count = self.arrival.set.len();
             if count > ARRIVAL_MAX {
                 break false;
             }
             let arrival = &mut self.arrival;
-            let release = &self.release;
-            let released = release.released.len();
             for (a, &k) in arrival.set.iter().enumerate().skip(computed) {
                 let column = &mut arrival.columns[a * n..(a + 1) * n];
                 column.fill(0.0);
-                // P_N e_k: zero for a dof outside the pass's free set (a released one).
-                if self.free[k] {
-                    column[k] = 1.0;
-                    for v in basis.chunks_exact(n) {
-                        linalg::axpy(-v[k], v, column);
-                    }
-                }
-                if after_release {
-                    let gamma = &mut arrival.gamma[..released];
-                    for (g, &kb) in gamma.iter_mut().zip(&release.released) {
-                        *g = release.direction[kb * n + k];
-                    }
-                    linalg::cholesky_solve(&release.factor[..released * released], released, gamma);
-                    for (&g, &kb) in gamma.iter().zip(&release.released) {
-                        linalg::axpy(g, &release.direction[kb * n..(kb + 1) * n], column);
-                    }
+                // P_N e_k; every dof of the set was free in the pass.
+                column[k] = 1.0;
+                for v in basis.chunks_exact(n) {
+                    linalg::axpy(-v[k], v, column);
                 }
             }
             computed = count;
@@ -1305,7 +917,6 @@ impl PrioritySolver {
             for (column, &beta) in arrival.columns.chunks_exact(n).zip(right_side.iter()) {
                 linalg::axpy(beta, column, candidate);
             }
-            // The pass's free dofs, and the released ones (none unless after_release).
             let more = clamp_past_limits(
                 q,
                 lo,
@@ -1320,6 +931,7 @@ impl PrioritySolver {
                 break candidate.iter().all(|v| v.is_finite());
             }
         };
+        accepted = accepted && self.clamp_leaves_levels_undamped(stack, params);
         if accepted {
             self.dq[..n].copy_from_slice(&self.arrival.candidate[..n]);
         } else {
@@ -1330,6 +942,90 @@ impl PrioritySolver {
             self.arrival.set.truncate(arrivals);
         }
         accepted
+    }
+
+    /// Whether clamping the set `E` (`self.arrival.set`, dofs free in the last pass) provably leaves
+    /// every level's informative singular values above the damping region and the rank threshold,
+    /// as they must be in the pass too. Overwrites `self.arrival.columns`.
+    ///
+    /// With `E` clamped, level `i` is restricted to `V' = V ∩ E^perp` instead of `V` (the range of
+    /// `P_(i-1)`), whose orthogonal complement in `V` is `W = span(P_(i-1) E)`. So its restricted
+    /// Jacobian becomes `Jt_i - Jt_i P_W` and, by Weyl's inequality, each singular value falls by at
+    /// most `delta_i = |Jt_i P_W|_2 <= |Jt_i P_W|_F`, with
+    /// `|Jt_i P_W|_F^2 = sum_r c_r^T (E^T P_(i-1) E)^-1 c_r` for the rows `c_r` of
+    /// `J_i P_(i-1) E` (the restricted Jacobian's columns at `E`). Singular values cannot rise
+    /// (`V'` is a subspace of `V`), so those at rounding stay there. If the smallest informative
+    /// singular value of every level, minus its `delta_i`, is still at least the damping region
+    /// and the rank threshold, both hierarchies are solved undamped with the same ranks, and
+    /// [`Self::clamp_in_null_space`]'s answer is the full pass's. (A value at rounding, below the
+    /// pass's noise floor but above the clamped pass's, would be inverted with damping there: a
+    /// motion below `noise / lambda^2`, about `1e-10`.)
+    fn clamp_leaves_levels_undamped(&mut self, stack: &TaskStack, params: &StepParams) -> bool {
+        // Without damping the rank threshold still acts: a singular value that the clamp takes
+        // below it would leave its direction to the lower levels.
+        let region = match params.damping {
+            Damping::Continuous { max, region } if max != 0.0 && region > 0.0 => region,
+            _ => 0.0,
+        };
+        let n = self.n;
+        let count = self.arrival.set.len();
+        let columns = &mut self.arrival.columns[..count * n];
+        // P_0 E = S E = E.
+        columns.fill(0.0);
+        for (a, &k) in self.arrival.set.iter().enumerate() {
+            columns[a * n + k] = 1.0;
+        }
+        let mut basis_start = 0;
+        for (level, rows) in stack.levels().iter().enumerate() {
+            let m = rows.row_count;
+            let basis_end = self.basis_end[level];
+            if m > 0 {
+                let normal = &mut self.arrival.normal[..count * count];
+                for (a, &ka) in self.arrival.set.iter().enumerate() {
+                    for b in 0..count {
+                        normal[a * count + b] = columns[b * n + ka];
+                    }
+                }
+                let factor = &mut self.arrival.factor[..count * count];
+                if !linalg::cholesky(normal, count, 0.0, factor) {
+                    return false;
+                }
+                let mut shift_squared = 0.0;
+                let mut row_columns = [0.0; ARRIVAL_MAX];
+                for row in stack.level_jacobian(level).chunks_exact(n) {
+                    let c = &mut row_columns[..count];
+                    for (ca, column) in c.iter_mut().zip(columns.chunks_exact(n)) {
+                        *ca = linalg::dot(row, column);
+                    }
+                    let solved = &mut self.arrival.right_side[..count];
+                    solved.copy_from_slice(c);
+                    linalg::cholesky_solve(factor, count, solved);
+                    shift_squared += linalg::dot(c, solved);
+                }
+                let bound = region.max(self.level_threshold[level]);
+                let shift = shift_squared.max(0.0).sqrt();
+                let mut cholesky_floor = || {
+                    if !self.sigma_min[level].is_nan() {
+                        return f64::NEG_INFINITY;
+                    }
+                    let gram = &self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]];
+                    cholesky_level_floor(gram, m, &mut self.factor, &mut self.solution)
+                };
+                // A NaN anywhere counts as not clear.
+                let clear = |floor: f64| floor - shift >= bound;
+                if !clear(self.sigma_floor[level]) && !clear(cholesky_floor()) {
+                    return false;
+                }
+            }
+            // P_i e_k = P_(i-1) e_k - sum over the level's basis vectors v of v v_k.
+            for v in self.basis.rows[basis_start * n..basis_end * n].chunks_exact(n) {
+                for (a, &k) in self.arrival.set.iter().enumerate() {
+                    linalg::axpy(-v[k], v, &mut columns[a * n..(a + 1) * n]);
+                }
+            }
+            basis_start = basis_end;
+        }
+        true
     }
 
     /// The level's solution and basis when every singular value is above the damping region and the
@@ -1375,8 +1071,9 @@ impl PrioritySolver {
     }
 
     /// The level's solution and basis from the eigen-decomposition of its Gram matrix (`m <= n`);
-    /// returns its rank, smallest singular value and rank threshold.
-    fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64) {
+    /// returns its rank, smallest singular value, smallest singular value above `noise` (infinite
+    /// when none) and rank threshold.
+    fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64, f64) {
         let restricted = &self.restricted_jacobian[..m * n];
         let eigenvectors = &mut self.eigenvectors[..m * m];
         linalg::symmetric_eigen(&mut self.gram[..m * m], m, Some(&mut *eigenvectors), &mut self.eigenvalues[..m]);
@@ -1386,12 +1083,16 @@ impl PrioritySolver {
         let sigma = &mut self.sigma[..m];
         let mut sigma_max = 0.0f64;
         let mut sigma_min = f64::INFINITY;
+        let mut floor = f64::INFINITY;
         for ((w, u), s) in directions.chunks_exact_mut(n).zip(eigenvectors.chunks_exact(m)).zip(sigma.iter_mut()) {
             w.fill(0.0);
             linalg::mat_t_vec_add(restricted, n, u, w);
             *s = linalg::norm(w);
             sigma_max = sigma_max.max(*s);
             sigma_min = sigma_min.min(*s);
+            if *s > noise {
+                floor = floor.min(*s);
+            }
         }
         let threshold = params.rank_abs.max(params.rank_rel * sigma_max);
 
@@ -1440,7 +1141,7 @@ impl PrioritySolver {
                 rank += 1;
             }
         }
-        (rank, sigma_min, threshold)
+        (rank, sigma_min, floor, threshold)
     }
 
     /// A tall level (`m > n` rows, for example every marker of a full marker set on one level): the
@@ -1451,9 +1152,9 @@ impl PrioritySolver {
     /// step `sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)` becomes
     /// `sum_k v_k (v_k . g) / (sigma_k^2 + lambda_k^2)` with `g = Jt^T dx_hat`, and the basis gets the
     /// unit `v_k` above the rank threshold. Both matrices square the condition number, so the two
-    /// paths resolve the same singular values. The smallest singular value of an `m x n` level with
-    /// `m > n` is 0.
-    fn solve_level_normal(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64) {
+    /// paths resolve the same singular values. Returns the rank, the smallest singular value above
+    /// `noise` (infinite when none) and the rank threshold.
+    fn solve_level_normal(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64) {
         let restricted = &self.restricted_jacobian[..m * n];
         let normal = &mut self.normal[..n * n];
         normal.fill(0.0);
@@ -1482,11 +1183,13 @@ impl PrioritySolver {
         let dq = &mut self.dq[..n];
         let start = self.basis.len;
         let mut rank = 0;
+        let mut floor = f64::INFINITY;
         for (v, &value) in vectors.chunks_exact(n).zip(values.iter()) {
             let s = value.max(0.0).sqrt();
             if s.is_nan() || s <= noise {
                 continue;
             }
+            floor = floor.min(s);
             let lambda_squared = params.damping.lambda_squared(s);
             if lambda_squared > 0.0 || s >= threshold {
                 let coefficient = linalg::dot(v, gradient) / (s * s + lambda_squared);
@@ -1503,7 +1206,7 @@ impl PrioritySolver {
                 }
             }
         }
-        (rank, 0.0)
+        (rank, floor, threshold)
     }
 
     /// Number of levels solved by the last step (0 before any, or after a non-finite one).
