@@ -19,9 +19,18 @@ use std::time::Instant;
 /// Factor by which the (squared) error of a level just above its tolerance may grow in one accepted
 /// step.
 const UNMET_LEVEL_SLACK: f64 = 1.25;
-/// The slack applies during the first iterations of a frame only; after them a frame converges
-/// strictly, level by level (an unreachable lower goal must not keep a higher level from settling).
+/// The slack applies during the first iterations of a frame only, at most this many and at most
+/// the first half of the iteration cap; after them a frame converges strictly, level by level (an
+/// unreachable lower goal must not keep a higher level from settling), so the posture a capped
+/// frame returns is never lexicographically worse than the one it accepted last. The loop and the
+/// final guard use the same window ([`slack_window`]).
 const SLACK_ITERATIONS: usize = 20;
+
+/// Whether the step that made `iterations` steps so far may use the slack: one window for the loop's
+/// checks and the final guard, strict for the second half of the cap (and for a 1-iteration frame).
+fn slack_window(iterations: usize, max_iterations: usize) -> bool {
+    iterations < SLACK_ITERATIONS.min(max_iterations / 2)
+}
 
 /// Which algorithm solves the stack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -363,7 +372,7 @@ impl Solver {
             verified = true;
             let mut correct_levels = None;
             if have_previous {
-                match self.first_worse_level(iterations < SLACK_ITERATIONS) {
+                match self.first_worse_level(slack_window(iterations, params.max_iterations)) {
                     Some(level) if corrections < 4 => {
                         correct_levels = Some(level + 1);
                         corrections += 1;
@@ -471,11 +480,11 @@ impl Solver {
                 }
             }
         }
-        // Never return a posture worse (lexicographically) than the last accepted one, unless the
-        // frame had a single iteration (the real-time mode: the next frame corrects it).
-        if !verified && have_previous && params.max_iterations > 1 {
+        // Never return a posture worse (lexicographically) than the last accepted one, in the
+        // 1-iteration real-time mode too: a level met at the start of a frame stays met.
+        if !verified && have_previous {
             self.linearize_all(skeleton, tasks, posture, params, false);
-            if self.first_worse_level(iterations <= SLACK_ITERATIONS).is_some() {
+            if self.first_worse_level(slack_window(iterations, params.max_iterations)).is_some() {
                 posture.q.copy_from_slice(&self.q_previous);
                 self.fk_current = false;
             }
