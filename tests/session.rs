@@ -107,7 +107,12 @@ fn balance_at_the_support_edge_settles_instead_of_alternating() {
         if report.status == SolveStatus::Capped {
             capped.push(f);
         }
-        let balance = report.levels.iter().find(|l| l.priority == 3).map(|l| l.residual).unwrap_or(0.0);
+        let balance = report
+            .levels
+            .iter()
+            .find(|l| l.priority == 3)
+            .map(|l| l.residual)
+            .unwrap_or_else(|| panic!("frame {f}: the report has no priority-3 (balance) level"));
         assert!(balance <= 1e-3, "frame {f}: balance off by {balance} m");
     }
     assert!(capped.len() <= 5, "{} of {frames} frames used all 20 iterations: {capped:?}", capped.len());
