@@ -472,21 +472,22 @@ fn bvh_round_trip_hand_built_skeleton_with_rest_rotation() {
     postures[0] = Posture::rest(&s);
     round_trip("hand_built.bvh", &s, &postures, 1.0);
     round_trip("hand_built_mm.bvh", &s, &postures, 0.001);
-    // The file: ROOT with 6 channels and OFFSET 0 (the offset folded in), converted joints in ZXY,
-    // End Sites for the leaves, 6 decimals for angles.
+    // The file: ROOT with 6 channels and OFFSET 0 (the offset folded in), every other joint with three
+    // rotations in ZYX (a translation adds three positions), End Sites for the leaves, 6 decimals for
+    // angles.
     let path = temp_path("hand_built_text.bvh");
     bvh::write_bvh(&path, &s, &postures[..2], 30.0).unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
     std::fs::remove_file(&path).ok();
     assert!(text.starts_with("HIERARCHY\nROOT pelvis\n{\n\tOFFSET 0.00000000 0.00000000 0.00000000\n"));
-    assert!(text.contains("\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"));
+    assert!(text.contains("\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n"));
     assert!(text.contains(
-        "JOINT spine\n\t{\n\t\tOFFSET 0.00000000 0.02000000 0.10000000\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "JOINT spine\n\t{\n\t\tOFFSET 0.00000000 0.02000000 0.10000000\n\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n"
     ));
     assert!(text.contains(
-        "JOINT hip\n\t{\n\t\tOFFSET 0.10000000 0.00000000 -0.05000000\n\t\tCHANNELS 2 Xrotation Zrotation\n"
+        "JOINT hip\n\t{\n\t\tOFFSET 0.10000000 0.00000000 -0.05000000\n\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n"
     ));
-    assert!(text.contains("CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n\t\t\tEnd Site"));
+    assert!(text.contains("CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n\t\t\tEnd Site"));
     assert_eq!(text.matches("End Site").count(), 2);
     assert!(text.contains("MOTION\nFrames: 2         \nFrame Time: 0.0333333333\n"));
     let first_row = text.lines().find(|l| l.starts_with(|c: char| c.is_ascii_digit() || c == '-')).unwrap();
@@ -505,8 +506,9 @@ fn bvh_round_trip_hand_built_skeleton_with_rest_rotation() {
 fn bvh_writer_dropped_without_finish_leaves_a_readable_file() {
     let s = hand_built();
     let postures = random_postures(&s, 25, 9);
-    // 10 Hz: the count is patched every 10 frames. A writer that vanishes (mem::forget: no Drop, as
-    // when the process is killed) after 25 frames leaves the 20 committed frames, and a count of 20.
+    // 10 Hz: the count is patched at least every 10 frames (and every 0.1 s of wall time, which a
+    // slow machine may reach in between). A writer that vanishes (mem::forget: no Drop, as when the
+    // process is killed) after 25 frames leaves at least the 20 committed frames, and their count.
     let path = temp_path("crash.bvh");
     let mut w = BvhWriter::create(&path, &s, 10.0).unwrap();
     for p in &postures {
@@ -514,12 +516,14 @@ fn bvh_writer_dropped_without_finish_leaves_a_readable_file() {
     }
     std::mem::forget(w);
     let text = std::fs::read_to_string(&path).unwrap();
-    assert!(text.contains("Frames: 20        \n"));
     let back = bvh::read_bvh(&path, 1.0).unwrap();
-    assert_eq!(back.postures.len(), 20);
+    let committed = back.postures.len();
+    assert!((20..=25).contains(&committed), "{committed} frames");
+    assert!(text.contains(&format!("Frames: {committed:<10}\n")));
+    assert_eq!(text.lines().filter(|l| l.starts_with(|c: char| c.is_ascii_digit() || c == '-')).count(), committed);
     // a torn row after the committed ones (a crash in the middle of a write) is ignored
     std::fs::write(&path, format!("{text}0.1 0.2 0.")).unwrap();
-    assert_eq!(bvh::read_bvh(&path, 1.0).unwrap().postures.len(), 20);
+    assert_eq!(bvh::read_bvh(&path, 1.0).unwrap().postures.len(), committed);
     // a writer dropped without finish (an early return, a panic) commits everything it has
     let mut w = BvhWriter::create(&path, &s, 10.0).unwrap();
     for p in &postures {

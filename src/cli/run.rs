@@ -446,11 +446,17 @@ fn run_recording(
     let mut notes: Vec<String> = session.sinks().map(|s| s.describe()).collect();
     if let (Some(html), Some(report_path)) = (&job.html, &job.report) {
         let report = crate::plot::Report::from_path(report_path)?;
-        let postures = match &job.bvh {
-            Some(bvh) => Some(recordings::bvh::read_bvh(bvh, 1.0)?.postures),
+        // The BVH's postures go with the skeleton read from it (its joints have three rotations
+        // each, not the run skeleton's degrees of freedom).
+        let motion = match &job.bvh {
+            Some(bvh) => {
+                let mut clip = recordings::bvh::read_bvh(bvh, 1.0)?;
+                clip.skeleton.up = skeleton.up;
+                Some(clip)
+            }
             None => None,
         };
-        crate::plot::html_report(&report, postures.as_deref().map(|p| (skeleton, p)), html)?;
+        crate::plot::html_report(&report, motion.as_ref().map(|c| (&c.skeleton, c.postures.as_slice())), html)?;
         notes.push(format!("HTML report      {}", html.display()));
     }
     if !marker_rms.per_frame_m.is_empty() {

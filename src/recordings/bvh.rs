@@ -68,25 +68,36 @@
 //! # The writer
 //!
 //! [`BvhWriter`] writes the `HIERARCHY` from a [`Skeleton`] and then one row per [`Posture`], as they
-//! come. The `Frames:` field is written with a fixed width and patched in place at least once per
-//! second of data (every `ceil(rate_hz)` frames) and at [`BvhWriter::finish`]: rows are appended and
-//! flushed first, then the count is patched, so a process that dies leaves a file whose frame count
-//! matches the complete rows it holds (dropping the writer without `finish` also patches).
+//! come. The `Frames:` field is written with a fixed width and patched in place: rows are appended
+//! and flushed first, then the count is patched, so a process that dies leaves a file whose frame
+//! count matches the complete rows it holds. This happens at the first frame that finds the last
+//! commit [`COMMIT_INTERVAL`] (0.1 s) of wall time old, after at most one second of data, at
+//! [`BvhWriter::finish`], and when the writer is dropped without `finish`. A `kill -9` therefore
+//! loses the rows of at most the last 0.1 s before it, as long as frames keep coming; a live stream
+//! that stops leaves the rows since the last commit pending until the next frame or the end.
 //!
-//! Joints are written as follows (the order is a depth-first walk, see [`bvh_joint_order`]):
-//! - a joint whose degrees of freedom are all about or along `±X`, `±Y`, `±Z`, with translations before
-//!   rotations, no axis used twice, and an identity `rest_rotation`, is written **directly**: one
-//!   channel per degree of freedom in the skeleton's order (`Xposition`, ..., `Zrotation`), the value
-//!   negated for a negative axis. A root with translations on all three axes gets `OFFSET 0 0 0` and
-//!   its offset folded into the position channels (some importers ignore a root's offset);
-//! - any other joint (a rest rotation, as in ASF skeletons; an oblique axis; a joint with no degree of
-//!   freedom that has children) is **converted**: its local rotation is computed from forward
-//!   kinematics and written as `Zrotation Xrotation Yrotation` (`R = Rz * Rx * Ry`), preceded by
-//!   `Xposition Yposition Zposition` when the joint has a translation. The BVH frame of such a joint is
-//!   its primo frame after its degrees of freedom, so children's offsets are unchanged; only the rest
-//!   pose of the written file differs from the skeleton's;
-//! - a zero-degree-of-freedom leaf becomes an `End Site` (its name is lost: it reads back as
-//!   `<parent>_end`).
+//! Every joint but an End Site is written with the same channels, because importers (Blender's,
+//! MotionBuilder's, game engines') only know three-axis Euler orders: `Zrotation Yrotation Xrotation`
+//! (`R = Rz * Ry * Rx`, see [`ROTATION_CHANNELS`] for why ZYX), preceded by `Xposition Yposition
+//! Zposition` on the root and on any joint with a translation. The order is a depth-first walk, see
+//! [`bvh_joint_order`]. The values come one of two ways:
+//! - **directly** from the degrees of freedom when the joint has an identity `rest_rotation`, its
+//!   translations (along `±X`, `±Y`, `±Z`) come before its rotations, and its rotations are about
+//!   distinct axes `±X`, `±Y`, `±Z` in an order that is a subsequence of Z, Y, X: each channel is one
+//!   degree of freedom (negated for a negative axis) or 0 for an axis the joint does not turn about (a
+//!   knee writes `0 0 flexion`);
+//! - **converted** otherwise (a rest rotation, as in ASF skeletons; an oblique axis; rotations in
+//!   another order, such as primo's humanoid's X-then-Y-then-Z shoulders; a joint with no degree of
+//!   freedom that has children): its rotation relative to its parent is computed from forward
+//!   kinematics and decomposed into Z, Y, X angles. The BVH frame of such a joint is its primo frame
+//!   after its degrees of freedom, so children's offsets are unchanged; only the rest pose of the
+//!   written file differs from the skeleton's.
+//!
+//! The root gets `OFFSET 0 0 0` and its offset folded into the position channels (some importers
+//! ignore a root's offset). A zero-degree-of-freedom leaf becomes an `End Site` (its name is lost: it
+//! reads back as `<parent>_end`). Read back, the file gives every joint the position it had (to the
+//! written precision, about 1e-8 m per joint), but not the skeleton's degrees of freedom: each written
+//! joint reads back with three rotations.
 //!
 //! Lengths are written in metres divided by `units_m` (metres by default) with 8 decimals, angles in
 //! degrees with 6 decimals (5e-7 degree resolution; never the 2 decimals of some writers), the frame
@@ -125,10 +136,15 @@ use std::fmt::Write as _;
 use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 /// Body mass shared among the segments of an imported skeleton (see the module docs).
 pub const DEFAULT_BODY_MASS_KG: f64 = 75.0;
 
+/// The longest wall-clock time a row accepted by [`BvhWriter::write_frame`] waits before it is in the
+/// file (with the frame count patched): what a `kill -9` can lose at most, given a next frame (see
+/// the module docs). Writing a few rows and one number ten times a second costs nothing measurable.
+pub const COMMIT_INTERVAL: Duration = Duration::from_millis(100);
 /// Width of the patched `Frames:` field (the number is left-aligned and padded with spaces).
 const FRAMES_FIELD_WIDTH: usize = 10;
 const LENGTH_DECIMALS: usize = 8;
@@ -647,21 +663,47 @@ pub fn bvh_joint_order(skeleton: &Skeleton) -> Vec<usize> {
     order
 }
 
-#[derive(Debug, Clone)]
-struct DirectChannel {
-    translation: bool,
-    axis: usize,
-    sign: f64,
+/// The Euler order of every written joint, as BVH channel names: `R = Rz * Ry * Rx` about the moving
+/// axes. ZYX rather than ZXY because it is the order of the CMU files and of most BVH in circulation,
+/// so a clip imported from one passes through channel for channel, and because for primo's Z-up
+/// humanoid the middle angle (where the decomposition locks at ±90°) is then ab/adduction about the
+/// anteroposterior axis, which hips and knees reach far less often than 90° of flexion.
+const ROTATION_CHANNELS: [&str; 3] = ["Zrotation", "Yrotation", "Xrotation"];
+/// Skeleton axis index (0 = X) of each entry of [`ROTATION_CHANNELS`].
+const ROTATION_AXES: [usize; 3] = [2, 1, 0];
+const POSITION_CHANNELS: [&str; 3] = ["Xposition", "Yposition", "Zposition"];
+
+/// A channel that is one degree of freedom of the skeleton, maybe negated (`-X` axes).
+#[derive(Debug, Clone, Copy)]
+struct DofChannel {
     dof: usize,
-    /// Metres added to a translation (the root's folded offset).
-    add_m: f64,
+    sign: f64,
+}
+
+/// How the three position channels (root, or a joint with translations) are written.
+#[derive(Debug, Clone)]
+enum Positions {
+    /// The joint writes no position channels.
+    None,
+    /// Each axis: `base_m + sign * q[dof]` (or just `base_m` for an axis without a translation).
+    Direct { channels: [Option<DofChannel>; 3], base_m: DVec3 },
+    /// From forward kinematics: the joint's origin in its parent's frame, less the written OFFSET.
+    Fk,
+}
+
+/// How the three rotation channels (in [`ROTATION_CHANNELS`] order) are written.
+#[derive(Debug, Clone)]
+enum Rotations {
+    /// Each channel one rotation degree of freedom, or 0 for an axis the joint does not turn about.
+    Direct([Option<DofChannel>; 3]),
+    /// From forward kinematics: the joint's rotation relative to its parent, decomposed.
+    Fk,
 }
 
 #[derive(Debug, Clone)]
 enum Plan {
     EndSite,
-    Direct { channels: Vec<DirectChannel>, offset_m: DVec3 },
-    Converted { positions: bool, offset_m: DVec3 },
+    Joint { positions: Positions, rotations: Rotations, offset_m: DVec3 },
 }
 
 fn aligned_axis(a: DVec3) -> Option<(usize, f64)> {
@@ -677,6 +719,13 @@ fn aligned_axis(a: DVec3) -> Option<(usize, f64)> {
     None
 }
 
+/// Chooses how joint `j` is written. The channels are always the same (three positions on the root
+/// and on joints with translations, three rotations on every joint but End Sites), because importers
+/// such as Blender's only know the six three-axis Euler orders; what varies is whether the values are
+/// the joint's degrees of freedom themselves (exact, and the cheap path) or come from forward
+/// kinematics. Direct needs an identity rest rotation, translations along parent axes before any
+/// rotation, and rotations about distinct axes in an order that is a subsequence of Z, Y, X: then
+/// `Rz(q_z) Ry(q_y) Rx(q_x)` with the missing axes at zero is the joint's own rotation.
 fn plan_joint(skeleton: &Skeleton, j: usize) -> Plan {
     let joint = skeleton.joint(j);
     let is_root = joint.parent.is_none();
@@ -684,36 +733,45 @@ fn plan_joint(skeleton: &Skeleton, j: usize) -> Plan {
         return Plan::EndSite;
     }
     let identity_rest = joint.rest_rotation.xyz().length() < 1e-12;
-    let mut direct = identity_rest && !joint.dofs.is_empty();
-    let mut channels = Vec::with_capacity(joint.dofs.len());
+    let mut direct = identity_rest;
+    let mut translations: [Option<DofChannel>; 3] = [None; 3];
+    let mut rotations: [Option<DofChannel>; 3] = [None; 3];
+    let mut next_rotation_slot = 0; // rotations must come in ROTATION_AXES order
     let mut seen_rotation = false;
-    let mut used = [[false; 3]; 2];
     for (k, d) in joint.dofs.iter().enumerate() {
-        let translation = d.kind == DofKind::Translation;
-        match aligned_axis(d.axis) {
-            Some((axis, sign)) if (!translation || !seen_rotation) && !used[translation as usize][axis] => {
-                used[translation as usize][axis] = true;
-                channels.push(DirectChannel { translation, axis, sign, dof: skeleton.dof_start(j) + k, add_m: 0.0 });
+        let channel = |sign| DofChannel { dof: skeleton.dof_start(j) + k, sign };
+        match (d.kind, aligned_axis(d.axis)) {
+            (DofKind::Translation, Some((axis, sign))) if !seen_rotation && translations[axis].is_none() => {
+                translations[axis] = Some(channel(sign));
+            }
+            (DofKind::Rotation, Some((axis, sign))) => {
+                seen_rotation = true;
+                match ROTATION_AXES[next_rotation_slot.min(3)..].iter().position(|&a| a == axis) {
+                    Some(p) => {
+                        let slot = next_rotation_slot + p;
+                        rotations[slot] = Some(channel(sign));
+                        next_rotation_slot = slot + 1;
+                    }
+                    None => direct = false,
+                }
             }
             _ => direct = false,
         }
-        seen_rotation |= !translation;
     }
     let has_translation = joint.dofs.iter().any(|d| d.kind == DofKind::Translation);
-    if direct {
-        let mut offset_m = joint.offset_m;
-        if is_root && used[1] == [true; 3] {
-            for c in channels.iter_mut().filter(|c| c.translation) {
-                // position along the axis = offset + sign * q = sign * (q + sign * offset)
-                c.add_m = joint.offset_m[c.axis];
-            }
-            offset_m = DVec3::ZERO;
-        }
-        Plan::Direct { channels, offset_m }
-    } else {
-        let offset_m = if is_root && has_translation { DVec3::ZERO } else { joint.offset_m };
-        Plan::Converted { positions: has_translation, offset_m }
+    // The root's offset goes into its position channels (some importers ignore a root's OFFSET).
+    let offset_m = if is_root { DVec3::ZERO } else { joint.offset_m };
+    if !direct {
+        let positions = if is_root || has_translation { Positions::Fk } else { Positions::None };
+        return Plan::Joint { positions, rotations: Rotations::Fk, offset_m };
     }
+    let positions = if is_root || has_translation {
+        let base_m = if is_root { joint.offset_m } else { DVec3::ZERO };
+        Positions::Direct { channels: translations, base_m }
+    } else {
+        Positions::None
+    };
+    Plan::Joint { positions, rotations: Rotations::Direct(rotations), offset_m }
 }
 
 fn sanitize_name(name: &str, index: usize) -> String {
@@ -730,22 +788,20 @@ fn push_num(buf: &mut String, v: f64, decimals: usize) {
     let _ = write!(buf, "{v:.decimals$}");
 }
 
-/// `(a, b, c)` with `R = Rz(a) * Rx(b) * Ry(c)`, radians.
-fn euler_zxy(r: &DMat3) -> (f64, f64, f64) {
+/// `(a, b, c)` with `R = Rz(a) * Ry(b) * Rx(c)`, radians, `b` in [-90°, 90°].
+///
+/// `c` is taken from what is left of `R` once `Rz(a) Ry(b)` is removed rather than from two entries
+/// of `R`: near `b = ±90°` `a` and `c` are individually ill-determined (only their sum or difference
+/// is), and solving for `c` last keeps the product equal to `R` to rounding there too.
+fn euler_zyx(r: &DMat3) -> (f64, f64, f64) {
     // column-major: r.col(c)[row]
     let m = |row: usize, col: usize| r.col(col)[row];
-    let sb = m(2, 1);
-    let cb = (m(0, 1) * m(0, 1) + m(1, 1) * m(1, 1)).sqrt();
-    let b = sb.atan2(cb);
-    if cb > 1e-12 {
-        let a = (-m(0, 1)).atan2(m(1, 1));
-        let c = (-m(2, 0)).atan2(m(2, 2));
-        (a, b, c)
-    } else {
-        // gimbal lock: c = 0, R = Rz(a) Rx(±90°)
-        let a = m(1, 0).atan2(m(0, 0));
-        (a, b, 0.0)
-    }
+    let cb = (m(0, 0) * m(0, 0) + m(1, 0) * m(1, 0)).sqrt();
+    let b = (-m(2, 0)).atan2(cb);
+    let a = if cb > 1e-9 { m(1, 0).atan2(m(0, 0)) } else { (-m(0, 1)).atan2(m(1, 1)) };
+    let rest = DMat3::from_rotation_y(-b) * DMat3::from_rotation_z(-a) * *r;
+    let c = rest.col(1)[2].atan2(rest.col(1)[1]);
+    (a, b, c)
 }
 
 /// A BVH file written frame by frame, crash-safe (see the module docs).
@@ -762,6 +818,7 @@ pub struct BvhWriter {
     frames_written: usize,
     frames_on_disk: usize,
     commit_every: usize,
+    last_commit: Instant,
     pending: String,
     finished: bool,
 }
@@ -801,7 +858,9 @@ impl BvhWriter {
             ));
         }
         let plans: Vec<Plan> = (0..skeleton.joint_count()).map(|j| plan_joint(skeleton, j)).collect();
-        let needs_fk = plans.iter().any(|p| matches!(p, Plan::Converted { .. }));
+        let needs_fk = plans.iter().any(|p| {
+            matches!(p, Plan::Joint { positions: Positions::Fk, .. } | Plan::Joint { rotations: Rotations::Fk, .. })
+        });
         let order = bvh_joint_order(skeleton);
 
         let mut head = String::from("HIERARCHY\n");
@@ -839,21 +898,13 @@ impl BvhWriter {
                         plan => {
                             let kw = if joint.parent.is_none() { "ROOT" } else { "JOINT" };
                             let _ = writeln!(head, "{ind}{kw} {}\n{ind}{{", sanitize_name(&joint.name, j));
-                            let mut names: Vec<String> = Vec::new();
+                            let mut names: Vec<&str> = Vec::new();
                             let offset = match plan {
-                                Plan::Direct { channels, offset_m } => {
-                                    for c in channels {
-                                        let axis = ["X", "Y", "Z"][c.axis];
-                                        let kind = if c.translation { "position" } else { "rotation" };
-                                        names.push(format!("{axis}{kind}"));
+                                Plan::Joint { positions, offset_m, .. } => {
+                                    if !matches!(positions, Positions::None) {
+                                        names.extend(POSITION_CHANNELS);
                                     }
-                                    *offset_m
-                                }
-                                Plan::Converted { positions, offset_m } => {
-                                    if *positions {
-                                        names.extend(["Xposition", "Yposition", "Zposition"].map(String::from));
-                                    }
-                                    names.extend(["Zrotation", "Xrotation", "Yrotation"].map(String::from));
+                                    names.extend(ROTATION_CHANNELS);
                                     *offset_m
                                 }
                                 Plan::EndSite => DVec3::ZERO,
@@ -893,6 +944,7 @@ impl BvhWriter {
             frames_written: 0,
             frames_on_disk: 0,
             commit_every: (rate_hz.ceil() as usize).max(1),
+            last_commit: Instant::now(),
             pending: String::new(),
             finished: false,
         })
@@ -932,35 +984,47 @@ impl BvhWriter {
         for &j in &self.order {
             match &self.plans[j] {
                 Plan::EndSite => {}
-                Plan::Direct { channels, .. } => {
-                    for c in channels {
-                        sep(row);
-                        let q = posture.q[c.dof];
-                        if c.translation {
-                            push_num(row, (c.sign * q + c.add_m) * inv, LENGTH_DECIMALS);
-                        } else {
-                            push_num(row, c.sign * q * deg, ANGLE_DECIMALS);
-                        }
-                    }
-                }
-                Plan::Converted { positions, .. } => {
+                Plan::Joint { positions, rotations, .. } => {
                     let joint = self.skeleton.joint(j);
-                    let world = self.fk.world_from_joint[j];
-                    let (r_parent, p_parent) = match joint.parent {
-                        Some(p) => (self.fk.world_from_joint[p].rotation, self.fk.world_from_joint[p].translation),
-                        None => (DMat3::IDENTITY, DVec3::ZERO),
+                    // The joint relative to its parent (`needs_fk` guarantees `self.fk` is this frame's).
+                    let fk = &self.fk;
+                    let local = || match joint.parent {
+                        Some(p) => {
+                            let parent = &fk.world_from_joint[p];
+                            let world = &fk.world_from_joint[j];
+                            (
+                                parent.rotation.transpose() * world.rotation,
+                                parent.rotation.transpose() * (world.translation - parent.translation),
+                            )
+                        }
+                        None => (fk.world_from_joint[j].rotation, fk.world_from_joint[j].translation),
                     };
-                    let local_r = r_parent.transpose() * world.rotation;
-                    if *positions {
-                        let local_t = r_parent.transpose() * (world.translation - p_parent);
-                        let t = if joint.parent.is_none() { local_t } else { local_t - joint.offset_m };
-                        for v in t.to_array() {
-                            sep(row);
-                            push_num(row, v * inv, LENGTH_DECIMALS);
+                    let dof_value = |c: &Option<DofChannel>| c.map_or(0.0, |c| c.sign * posture.q[c.dof]);
+                    match positions {
+                        Positions::None => {}
+                        Positions::Direct { channels, base_m } => {
+                            for (axis, c) in channels.iter().enumerate() {
+                                sep(row);
+                                push_num(row, (base_m[axis] + dof_value(c)) * inv, LENGTH_DECIMALS);
+                            }
+                        }
+                        Positions::Fk => {
+                            let local_t = local().1;
+                            let t = if joint.parent.is_none() { local_t } else { local_t - joint.offset_m };
+                            for v in t.to_array() {
+                                sep(row);
+                                push_num(row, v * inv, LENGTH_DECIMALS);
+                            }
                         }
                     }
-                    let (a, b, c) = euler_zxy(&local_r);
-                    for v in [a, b, c] {
+                    let angles = match rotations {
+                        Rotations::Direct(channels) => channels.map(|c| dof_value(&c)),
+                        Rotations::Fk => {
+                            let (a, b, c) = euler_zyx(&local().0);
+                            [a, b, c]
+                        }
+                    };
+                    for v in angles {
                         sep(row);
                         push_num(row, v * deg, ANGLE_DECIMALS);
                     }
@@ -969,7 +1033,11 @@ impl BvhWriter {
         }
         row.push('\n');
         self.frames_written += 1;
-        if self.frames_written - self.frames_on_disk >= self.commit_every {
+        // The clock is read once a frame (tens of nanoseconds); the data bound keeps the pending rows
+        // small when frames come faster than the clock is worth reading for.
+        if self.frames_written - self.frames_on_disk >= self.commit_every
+            || self.last_commit.elapsed() >= COMMIT_INTERVAL
+        {
             self.commit()?;
         }
         Ok(())
@@ -998,6 +1066,7 @@ impl BvhWriter {
         self.file.seek(SeekFrom::End(0)).map_err(io)?;
         self.file.flush().map_err(io)?;
         self.frames_on_disk = self.frames_written;
+        self.last_commit = Instant::now();
         Ok(())
     }
 
@@ -1024,13 +1093,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn euler_zxy_round_trips() {
-        for &(a, b, c) in
-            &[(0.3, -0.7, 1.2), (-2.9, 1.4, 0.1), (0.0, 0.0, 0.0), (1.0, std::f64::consts::FRAC_PI_2, 0.0)]
-        {
-            let r = DMat3::from_rotation_z(a) * DMat3::from_rotation_x(b) * DMat3::from_rotation_y(c);
-            let (x, y, z) = euler_zxy(&r);
-            let r2 = DMat3::from_rotation_z(x) * DMat3::from_rotation_x(y) * DMat3::from_rotation_y(z);
+    fn euler_zyx_round_trips() {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        for &(a, b, c) in &[
+            (0.3, -0.7, 1.2),
+            (-2.9, 1.4, 0.1),
+            (0.0, 0.0, 0.0),
+            (1.0, half_pi, 0.4),
+            (1.0, -half_pi + 1e-10, -0.4),
+            (2.0, half_pi - 1e-7, 3.0),
+        ] {
+            let r = DMat3::from_rotation_z(a) * DMat3::from_rotation_y(b) * DMat3::from_rotation_x(c);
+            let (x, y, z) = euler_zyx(&r);
+            let r2 = DMat3::from_rotation_z(x) * DMat3::from_rotation_y(y) * DMat3::from_rotation_x(z);
             assert!((r - r2).abs_diff_eq(DMat3::ZERO, 1e-12), "{a} {b} {c}");
         }
     }
