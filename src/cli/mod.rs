@@ -12,6 +12,7 @@ mod emulate;
 mod eval;
 mod inspect;
 mod plot;
+mod repair;
 mod run;
 mod sample;
 pub mod view;
@@ -51,6 +52,8 @@ pub enum Command {
     Sample(sample::SampleArgs),
     /// A finished run in the browser viewer (its BVH, report and recording), with a timeline.
     View(view::ViewArgs),
+    /// Close JSON reports left unfinished by a killed run (in place).
+    Repair(repair::RepairArgs),
 }
 
 /// Parses the command line, runs the command and returns the exit status.
@@ -76,6 +79,7 @@ pub fn main() -> i32 {
         Command::Bench(args) => bench::run(args),
         Command::Sample(args) => sample::run(args),
         Command::View(args) => view::run(args),
+        Command::Repair(args) => repair::run(args),
     };
     match result {
         Ok(()) => 0,

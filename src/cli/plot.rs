@@ -41,10 +41,11 @@ pub struct PlotArgs {
 }
 
 pub fn run(args: PlotArgs) -> anyhow::Result<()> {
+    super::repair::repair_before_reading(&args.report);
     let report = Report::from_path(&args.report)?;
     if report.repaired && report.summary.is_none() {
         eprintln!(
-            "note: {} is unfinished; read up to its last complete frame ({} frames), the file is left as it is",
+            "note: {} was cut short; it holds {} complete frames and no summary",
             args.report.display(),
             report.frames.len()
         );

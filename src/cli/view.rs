@@ -205,7 +205,10 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
         anyhow::bail!("{}: no frames", bvh_path.display());
     }
     let report = match &report_path {
-        Some(p) => Some(crate::plot::Report::from_path(p)?),
+        Some(p) => {
+            super::repair::repair_before_reading(p);
+            Some(crate::plot::Report::from_path(p)?)
+        }
         None => None,
     };
     let recording = match &args.recording {

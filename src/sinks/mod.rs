@@ -1,11 +1,16 @@
 //! Sinks: where solved postures go (files now; OSC and the viewer stream plug in the same way).
 //!
-//! Every file sink writes incrementally and flushes at least once a second of data, so a session
-//! that is killed leaves a readable file holding every frame up to the last flush:
-//! - [`PositionsCsv`]: the `--positions` contract, one row per frame, flushed every `flush_every` rows;
+//! Every file sink keeps its rows in memory and hands whole rows to the operating system at the
+//! first frame that finds its last flush [`FLUSH_INTERVAL`] (0.1 s) of wall time old, and at least
+//! once a second of data. A process killed with `kill -9` therefore leaves files holding every frame
+//! up to at most 0.1 s before the kill (the kernel has the data; a power cut is another matter: only
+//! the BVH is synced, at its end), as long as frames kept coming; `docs/outputs.md` says what each
+//! file then holds:
+//! - [`PositionsCsv`]: the `--positions` contract, one row per frame, whole rows only;
 //! - [`ReportJson`]: per frame and per constraint residuals, then a summary by level at the end. The
-//!   frames are written as they come; if the session dies before `finish`, the file lacks only its
-//!   closing summary and [`repair_report`] (run by `primo` when it meets such a file) closes it;
+//!   frames are written as they come, one line each; if the session dies before `finish`, the file
+//!   lacks its closing summary and [`repair_report`] closes it (`primo repair`, and `primo plot` and
+//!   `primo view` when they open such a file);
 //! - [`BvhSink`]: the BVH writer of [`crate::recordings::bvh`], whose frame count is patched in place.
 
 use crate::kinematics::FkBuffer;
@@ -15,8 +20,65 @@ use crate::solver::{SolveReport, SolveStatus};
 use crate::tasks::TaskSet;
 use anyhow::Context;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// How long a row may wait in memory before it is written (see the module docs); the BVH writer uses
+/// the same interval.
+pub const FLUSH_INTERVAL: Duration = crate::recordings::bvh::COMMIT_INTERVAL;
+
+/// Rows waiting to be written, handed to the file whole: at the first row after [`FLUSH_INTERVAL`]
+/// of wall time, or when `flush_every` rows wait. A `BufWriter` would write whenever its buffer is
+/// full, which can leave half a row at the end of a killed run's file.
+struct PendingRows {
+    path: PathBuf,
+    file: File,
+    text: Vec<u8>,
+    rows: usize,
+    flush_every: usize,
+    last_flush: Instant,
+}
+
+impl PendingRows {
+    fn new(path: &Path, rate_hz: f64) -> anyhow::Result<Self> {
+        create_parent(path)?;
+        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(PendingRows {
+            path: path.to_path_buf(),
+            file,
+            text: Vec::new(),
+            rows: 0,
+            flush_every: rate_hz.max(1.0).round() as usize,
+            last_flush: Instant::now(),
+        })
+    }
+
+    /// Counts one complete row (already in `text`) and writes the rows if they are due.
+    fn row_done(&mut self) -> anyhow::Result<()> {
+        self.rows += 1;
+        if self.rows >= self.flush_every || self.last_flush.elapsed() >= FLUSH_INTERVAL {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        if !self.text.is_empty() {
+            self.file.write_all(&self.text).with_context(|| format!("writing {}", self.path.display()))?;
+            self.text.clear();
+        }
+        self.rows = 0;
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    /// Writes what is left. No `sync_all`: these files were never synced, and on a slow disk it can
+    /// cost more than the whole run of the main job.
+    fn finish(&mut self) -> anyhow::Result<()> {
+        self.flush()
+    }
+}
 
 /// What a sink sees of one solved frame.
 pub struct FrameOut<'a> {
@@ -49,26 +111,22 @@ pub trait Sink {
 /// The `--positions OUT.csv` contract: header `frame,time_s,<joint>_x,<joint>_y,<joint>_z,...` for
 /// every joint in skeleton order; world coordinates in metres, in the frame of the input recording.
 pub struct PositionsCsv {
-    path: PathBuf,
-    out: BufWriter<File>,
-    rows_since_flush: usize,
-    flush_every: usize,
+    out: PendingRows,
     line: String,
 }
 
 impl PositionsCsv {
     pub fn create(path: &Path, skeleton: &Skeleton, rate_hz: f64) -> anyhow::Result<Self> {
-        create_parent(path)?;
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut out = BufWriter::new(file);
+        let mut out = PendingRows::new(path, rate_hz)?;
         let mut header = String::from("frame,time_s");
         for j in skeleton.joints() {
             let name = csv_name(&j.name);
             header.push_str(&format!(",{name}_x,{name}_y,{name}_z"));
         }
-        writeln!(out, "{header}").with_context(|| format!("writing {}", path.display()))?;
-        let flush_every = rate_hz.max(1.0).round() as usize;
-        Ok(PositionsCsv { path: path.to_path_buf(), out, rows_since_flush: 0, flush_every, line: String::new() })
+        header.push('\n');
+        out.text.extend_from_slice(header.as_bytes());
+        out.flush()?;
+        Ok(PositionsCsv { out, line: String::new() })
     }
 }
 
@@ -87,19 +145,14 @@ impl Sink for PositionsCsv {
             let _ = write!(self.line, ",{:.6},{:.6},{:.6}", p.x, p.y, p.z);
         }
         self.line.push('\n');
-        self.out.write_all(self.line.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
-        self.rows_since_flush += 1;
-        if self.rows_since_flush >= self.flush_every {
-            self.out.flush().with_context(|| format!("writing {}", self.path.display()))?;
-            self.rows_since_flush = 0;
-        }
-        Ok(())
+        self.out.text.extend_from_slice(self.line.as_bytes());
+        self.out.row_done()
     }
     fn finish(&mut self) -> anyhow::Result<()> {
-        self.out.flush().with_context(|| format!("writing {}", self.path.display()))
+        self.out.finish()
     }
     fn describe(&self) -> String {
-        format!("joint positions  {}", self.path.display())
+        format!("joint positions  {}", self.out.path.display())
     }
 }
 
@@ -187,12 +240,9 @@ impl RunSummary {
 /// kinds without points, so readers that predate them are unaffected. Each frame stays one line, as
 /// [`close_unfinished_report`] needs.
 pub struct ReportJson {
-    path: PathBuf,
-    out: BufWriter<File>,
+    out: PendingRows,
     first: bool,
     summary: RunSummary,
-    rows_since_flush: usize,
-    flush_every: usize,
     /// The world's up axis, which the centre-of-mass points depend on (floor projections, support
     /// polygon): given with [`ReportJson::with_up`], else inferred at the first frame.
     up: Option<UpAxis>,
@@ -200,20 +250,10 @@ pub struct ReportJson {
 
 impl ReportJson {
     pub fn create(path: &Path, rate_hz: f64) -> anyhow::Result<Self> {
-        create_parent(path)?;
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut out = BufWriter::new(file);
-        out.write_all(b"{\"format\": \"primo-report-1\",\n\"frames\": [\n")?;
-        let flush_every = rate_hz.max(1.0).round() as usize;
-        Ok(ReportJson {
-            path: path.to_path_buf(),
-            out,
-            first: true,
-            summary: RunSummary::default(),
-            rows_since_flush: 0,
-            flush_every,
-            up: None,
-        })
+        let mut out = PendingRows::new(path, rate_hz)?;
+        out.text.extend_from_slice(b"{\"format\": \"primo-report-1\",\n\"frames\": [\n");
+        out.flush()?;
+        Ok(ReportJson { out, first: true, summary: RunSummary::default(), up: None })
     }
 
     /// Sets the world's up axis (the session's `SessionOptions::up`) instead of inferring it.
@@ -296,26 +336,24 @@ impl Sink for ReportJson {
             "clamped_dofs": o.report.clamped_dofs.len(),
             "constraints": constraints,
         });
+        // The separator goes before each frame but the first, so that every complete line on disk is
+        // a frame followed by nothing or by ",": what `close_unfinished_report` expects.
         if !self.first {
-            self.out.write_all(b",\n")?;
+            self.out.text.extend_from_slice(b",\n");
         }
         self.first = false;
-        serde_json::to_writer(&mut self.out, &frame).with_context(|| format!("writing {}", self.path.display()))?;
-        self.rows_since_flush += 1;
-        if self.rows_since_flush >= self.flush_every {
-            self.out.flush()?;
-            self.rows_since_flush = 0;
-        }
-        Ok(())
+        serde_json::to_writer(&mut self.out.text, &frame)
+            .with_context(|| format!("writing {}", self.out.path.display()))?;
+        self.out.row_done()
     }
     fn finish(&mut self) -> anyhow::Result<()> {
-        self.out.write_all(b"\n],\n\"summary\": ")?;
-        serde_json::to_writer_pretty(&mut self.out, &self.summary)?;
-        self.out.write_all(b"\n}\n")?;
-        self.out.flush().with_context(|| format!("writing {}", self.path.display()))
+        self.out.text.extend_from_slice(b"\n],\n\"summary\": ");
+        serde_json::to_writer_pretty(&mut self.out.text, &self.summary)?;
+        self.out.text.extend_from_slice(b"\n}\n");
+        self.out.finish()
     }
     fn describe(&self) -> String {
-        format!("report           {}", self.path.display())
+        format!("report           {}", self.out.path.display())
     }
 }
 
