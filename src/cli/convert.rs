@@ -11,7 +11,7 @@ use std::path::PathBuf;
 pub struct ConvertArgs {
     /// Input: a recording (.c3d, .trc, .csv) or a motion clip (.bvh, or .amc with --asf).
     pub input: PathBuf,
-    /// Output: .c3d, .trc, .csv (markers) or .bvh (motion).
+    /// Output: .c3d, .trc, .csv (markers), or .bvh or .glb (glTF 2.0) for a motion clip.
     pub output: PathBuf,
     /// Metres per file unit of the input where the format does not say (BVH, CSV, ASF): m, cm, mm, in
     /// or a number.
@@ -69,13 +69,24 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
         } else if out_ext == "bvh" {
             recordings::bvh::write_bvh(&args.output, &clip.skeleton, &clip.postures, clip.rate_hz)?;
             println!("wrote {} frames to {}", clip.postures.len(), args.output.display());
+        } else if out_ext == "glb" {
+            // The clip's recorded world, whose up axis becomes glTF's +Y.
+            let up =
+                clip.postures.first().map(|p| recordings::bvh::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();
+            crate::sinks::gltf::write_glb(&args.output, &clip.skeleton, &clip.postures, clip.rate_hz, up)?;
+            println!(
+                "wrote {} frames to {} ({:?} up turned to glTF's +Y)",
+                clip.postures.len(),
+                args.output.display(),
+                up
+            );
         } else {
-            anyhow::bail!("a motion clip converts to .bvh, or to markers with --markers name=Joint,...");
+            anyhow::bail!("a motion clip converts to .bvh or .glb, or to markers with --markers name=Joint,...");
         }
     } else {
-        if out_ext == "bvh" {
+        if out_ext == "bvh" || out_ext == "glb" {
             anyhow::bail!(
-                "{}: a marker recording cannot become BVH directly; solve it with `primo run`",
+                "{}: a marker recording cannot become motion directly; solve it with `primo run`",
                 args.input.display()
             );
         }

@@ -70,6 +70,10 @@ pub struct RunArgs {
     /// Write joint positions as CSV (one row per frame, metres, the recording's frame).
     #[arg(long)]
     pub positions: Option<PathBuf>,
+    /// Write the solved motion as glTF 2.0 (.glb: skeleton, skin, a box per segment, one animation;
+    /// Y up, see docs/outputs.md), at the end of the run.
+    #[arg(long)]
+    pub gltf: Option<PathBuf>,
     /// Write the per-frame, per-constraint report as JSON.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -161,6 +165,15 @@ fn add_file_sinks(
     Ok(())
 }
 
+/// The `--gltf` sink, in the session's world (its up axis turned to glTF's +Y).
+fn add_gltf_sink(session: &mut Session, skeleton: &Skeleton, rate_hz: f64, path: Option<&Path>) -> anyhow::Result<()> {
+    if let Some(p) = path {
+        let up = session.options.up;
+        session.add_sink(Box::new(crate::sinks::gltf::GltfSink::create(p, skeleton, rate_hz, up)?));
+    }
+    Ok(())
+}
+
 /// Everything resolved from the arguments for one recording.
 struct Job {
     recording: PathBuf,
@@ -213,8 +226,8 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     if batch && args.view.is_some() {
         anyhow::bail!("--view shows one recording at a time (not a batch)");
     }
-    if batch && (args.bvh.is_some() || args.positions.is_some() || args.report.is_some()) {
-        anyhow::bail!("with several recordings use --out-dir DIR instead of --bvh/--positions/--report");
+    if batch && (args.bvh.is_some() || args.positions.is_some() || args.report.is_some() || args.gltf.is_some()) {
+        anyhow::bail!("with several recordings use --out-dir DIR instead of --bvh/--positions/--report/--gltf");
     }
     let jobs: Vec<Job> = recordings
         .iter()
@@ -390,6 +403,7 @@ fn run_recording(
     let skeleton = &session.skeleton.clone();
     let rate = if recording.rate_hz > 0.0 { recording.rate_hz } else { 100.0 };
     add_file_sinks(&mut session, skeleton, rate, job.bvh.as_deref(), job.positions.as_deref(), job.report.as_deref())?;
+    add_gltf_sink(&mut session, skeleton, rate, args.gltf.as_deref())?;
     add_osc_sink(args, &mut session)?;
     let viewer = super::view::start_live(
         args.view.as_deref(),
@@ -566,6 +580,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         args.positions.as_deref(),
         args.report.as_deref(),
     )?;
+    add_gltf_sink(&mut session, &skeleton, 100.0, args.gltf.as_deref())?;
     add_osc_sink(&args, &mut session)?;
     let viewer = super::view::start_live(args.view.as_deref(), &args.viewer, &mut session, 0.0, &uri)?;
     eprintln!("{}: {}", uri, device.describe());

@@ -13,6 +13,8 @@
 //!   `primo view` when they open such a file);
 //! - [`BvhSink`]: the BVH writer of [`crate::recordings::bvh`], whose frame count is patched in place.
 
+pub mod gltf;
+
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
