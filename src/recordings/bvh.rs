@@ -798,7 +798,12 @@ fn euler_zyx(r: &DMat3) -> (f64, f64, f64) {
     let m = |row: usize, col: usize| r.col(col)[row];
     let cb = (m(0, 0) * m(0, 0) + m(1, 0) * m(1, 0)).sqrt();
     let b = (-m(2, 0)).atan2(cb);
-    let a = if cb > 1e-9 { m(1, 0).atan2(m(0, 0)) } else { (-m(0, 1)).atan2(m(1, 1)) };
+    // Near the singularity (b = +-pi/2) the first angle comes from the first column as long as that
+    // column has any horizontal length at all: m(1,0) and m(0,0) carry absolute rounding of about
+    // 1e-16, so their angle is good to that over cb, and the rotation rebuilt from it errs by about
+    // cb times that error. Only an exactly singular column (cb below 1e-14) falls back to the
+    // second column, which fixes a with c = 0; the rebuilt rotation then errs by at most about cb.
+    let a = if cb > 1e-14 { m(1, 0).atan2(m(0, 0)) } else { (-m(0, 1)).atan2(m(1, 1)) };
     let rest = DMat3::from_rotation_y(-b) * DMat3::from_rotation_z(-a) * *r;
     let c = rest.col(1)[2].atan2(rest.col(1)[1]);
     (a, b, c)
