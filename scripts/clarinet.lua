@@ -21,7 +21,7 @@ end
 p.center_of_mass(support, { name = "balance", priority = 3, margin = 0.02 })
 
 -- 4. Body markers (offsets and playing posture for the default humanoid; joint centres and the
--- rest pose on other skeletons, as in clarinet.rhai).
+-- neutral pose on other skeletons, as in clarinet.rhai).
 local humanoid = p.has_joint("l_heel") and p.joint_dofs("l_elbow") == 2
 local function offset(x, y, z)
   if humanoid then return p.vec3(x, y, z) else return p.vec3(0.0, 0.0, 0.0) end
@@ -40,7 +40,7 @@ if humanoid then
     l_elbow = { p.rad(90.0), 0.0 }, r_elbow = { p.rad(90.0), 0.0 },
   }, 0.05)
 else
-  p.posture("rest", 0.05)
+  p.posture("neutral", 0.05)
 end
 
 function on_frame(frame)

@@ -42,7 +42,7 @@ center_of_mass(support, #{ name: "balance", priority: 3, margin: 0.02 });
 //    Tolerance 2 mm: about twice the markers' noise, below which chasing the goal is chasing noise.
 //    The offsets and the playing posture below are written in the default humanoid's joint frames
 //    and degrees of freedom. On another skeleton (imported, reached through the H-Anim aliases) the
-//    markers are taken at the joint centres and the attraction goes to that skeleton's rest pose:
+//    markers are taken at the joint centres and the attraction goes to that skeleton's neutral pose:
 //    run `primo calibrate` to measure real offsets for it.
 let humanoid = has_joint("l_heel") && joint_dofs("l_elbow") == 2;
 let head_offset = if humanoid { vec3(0.075, 0.03, 0.06) } else { vec3(0.0, 0.0, 0.0) };
@@ -64,7 +64,7 @@ if humanoid {
         l_elbow: [rad(90.0), 0.0], r_elbow: [rad(90.0), 0.0],
     }, 0.05);
 } else {
-    posture("rest", 0.05);
+    posture("neutral", 0.05);
 }
 
 // Every frame: the hands' and the head's goals from the instrument's two markers. When either marker

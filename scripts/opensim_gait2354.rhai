@@ -21,7 +21,7 @@
 // those markers exactly and push their share of the disagreement onto every other marker, raising
 // the RMS. The weights express the same preference softly. The level's tolerance (2 mm, about the
 // markers' noise) only lets a frame stop early when every marker is met.
-// Below every marker: a weak attraction to the rest posture, for what no marker sees (toe hinges,
+// Below every marker: a weak attraction to the neutral (standing) posture, for what no marker sees (toe hinges,
 // wrist deviation, axial twists of segments whose markers are nearly collinear with their axis).
 
 // Calibration: from the static trial given with `primo run --calibration FILE` (every frame of it,
@@ -106,5 +106,5 @@ marker("l_shoulder", "L.Elbow", -0.04, 0.00, -0.28, 1.0);
 marker("l_elbow", "L.Wrist.Lat", 0.00, 0.03, -0.26, 1.0);
 marker("l_elbow", "L.Wrist.Med", 0.00, -0.03, -0.26, 1.0);
 
-// Below every level: the rest posture, weakly.
-posture("rest", 0.05);
+// Below every level: the neutral (standing) posture, weakly.
+posture("neutral", 0.05);

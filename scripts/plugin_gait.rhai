@@ -24,7 +24,7 @@
 // example: 10 on the pelvis (four markers on one rigid bone place the root) and on the heels and
 // toes (they carry the foot's orientation and the ground contact), 1 elsewhere. The thigh and shank
 // wands are on sticks that wobble, but Plug-in Gait needs them for the segments' axial rotation, so
-// they keep weight 1. Below every marker: a weak attraction to the rest posture.
+// they keep weight 1. Below every marker: a weak attraction to the neutral (standing) posture.
 
 // Calibration: from the static trial given with `primo run --calibration FILE`, else from the
 // first second of the trial itself; marker offsets and segment scales.
@@ -88,5 +88,5 @@ marker("l_elbow", "LWRA", 0.00, 0.035, -0.265, 1.0);
 marker("l_elbow", "LWRB", 0.00, -0.035, -0.265, 1.0);
 marker("l_wrist", "LFIN", -0.02, 0.02, -0.08, 1.0);
 
-// Below every level: the rest posture, weakly.
-posture("rest", 0.05);
+// Below every level: the neutral (standing) posture, weakly.
+posture("neutral", 0.05);

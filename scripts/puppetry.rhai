@@ -8,4 +8,4 @@ fix_position("l_ankle", #{ name: "lfoot", priority: 1 });
 fix_position("r_ankle", #{ name: "rfoot", priority: 1 });
 center_of_mass(["l_heel", "r_heel", "l_toe_tip", "r_toe_tip"], #{ name: "balance", priority: 2, margin: 0.03 });
 position("r_wrist", #{ name: "hand", priority: 3, goal: sensor("HAND"), ramp: 0.2 });
-posture("rest", 0.05);
+posture("neutral", 0.05);

@@ -10,11 +10,11 @@
 //   1. the right hip: the marker nearest the root, it places the pelvis, which carries everything;
 //   2. the right shoulder and the right knee: they orient the trunk and the thigh from the pelvis;
 //   3. the head: at the end of the longest chain, the least informative about the rest of the body;
-//   then, below everything, a weak attraction to the rest posture for the unsensed left side.
+//   then, below everything, a weak attraction to the neutral (standing) posture for the unsensed left side.
 
 position("r_hip", #{ name: "hip", priority: 1, goal: sensor("rhip"), tolerance: 0.002 });
 position("r_shoulder", #{ name: "shoulder", priority: 2, goal: sensor("rsho"), tolerance: 0.002 });
 position("r_knee", #{ name: "knee", priority: 2, goal: sensor("rkne"), tolerance: 0.002 });
 position("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolerance: 0.002 });
 
-posture("rest", 0.05);
+posture("neutral", 0.05);

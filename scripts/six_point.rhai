@@ -16,7 +16,7 @@
 //   3. the head: the headset is precise, and it orients the spine from the pelvis;
 //   4. both hands: the arms have the most freedom and the least influence on the rest, and a hand
 //      that cannot reach its controller must not pull the head or the pelvis off their trackers;
-//   then, below everything, a weak attraction to the rest posture for what no tracker decides (the
+//   then, below everything, a weak attraction to the neutral (standing) posture for what no tracker decides (the
 //   elbows' swivel, the spine's bend between pelvis and head).
 //
 // Tolerances of 0.5 mm at the feet (the level that must hold exactly), 2 mm / 0.01 rad
@@ -29,4 +29,4 @@ pose("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolerance:
 pose("l_wrist", #{ name: "lhand", priority: 4, goal: sensor("lhand"), tolerance: 0.002 });
 pose("r_wrist", #{ name: "rhand", priority: 4, goal: sensor("rhand"), tolerance: 0.002 });
 
-posture("rest", 0.05);
+posture("neutral", 0.05);

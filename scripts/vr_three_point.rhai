@@ -12,7 +12,7 @@
 //      (the root follows it through the spine); a user sees every head error as a camera error;
 //   2. both hand trackers: what the user interacts with; they must not pull the head off its tracker
 //      when an arm is fully stretched, so they rank below it;
-//   then, below everything, a weak attraction to the rest posture that fills in what no tracker sees
+//   then, below everything, a weak attraction to the neutral (standing) posture that fills in what no tracker sees
 //   (legs, spine bend), small enough not to fight the trackers.
 
 // Tolerance 2 mm / 0.01 rad: about the trackers' noise; chasing the goal further chases noise.
@@ -20,4 +20,4 @@ pose("skullbase", #{ name: "head", priority: 1, goal: sensor("head"), tolerance:
 pose("l_wrist", #{ name: "lhand", priority: 2, goal: sensor("lhand"), tolerance: 0.002 });
 pose("r_wrist", #{ name: "rhand", priority: 2, goal: sensor("rhand"), tolerance: 0.002 });
 
-posture("rest", 0.05);
+posture("neutral", 0.05);

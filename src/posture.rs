@@ -12,9 +12,17 @@ pub struct Posture {
 }
 
 impl Posture {
-    /// The rest pose: every degree of freedom at zero, moved inside its limits.
+    /// The zero pose ("rest"): every degree of freedom at zero, moved inside its limits. On rigs whose
+    /// joint frames lie along the bones this is no standing pose: see [`Posture::neutral`].
     pub fn rest(skeleton: &Skeleton) -> Self {
         let mut p = Posture { q: vec![0.0; skeleton.dof_count()] };
+        p.clamp_to_limits(skeleton);
+        p
+    }
+    /// The skeleton's neutral standing pose ([`Skeleton::neutral`]), moved inside its limits. For
+    /// the default humanoid it is the zero pose; for imported rigs it is derived on import.
+    pub fn neutral(skeleton: &Skeleton) -> Self {
+        let mut p = Posture { q: skeleton.neutral() };
         p.clamp_to_limits(skeleton);
         p
     }

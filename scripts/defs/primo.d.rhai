@@ -90,13 +90,13 @@ fn joint_target(joint: String, values: Array) -> Handle;
 /// - opts: options: name, priority, weight, recruit, tolerance, offset, goal, ramp, max_step, active
 fn joint_target(joint: String, values: Array, opts: Map) -> Handle;
 
-/// The lowest-priority attraction towards a reference posture; it acts below every level.
-/// - reference: "rest", or a map joint name -> values (other joints 0)
+/// The lowest-priority attraction towards a reference posture; it acts below every level. It never moves the root (the joints from the skeleton's root down to humanoid_root): a posture says how the body stands, not where or which way it faces.
+/// - reference: "neutral" (the skeleton's standing pose), "rest" (every value zero), or a map joint name -> values (other joints 0)
 /// - gain: attraction per iteration, 0 to 1
 fn posture(reference: Map, gain: float) -> Handle;
 
-/// The lowest-priority attraction towards a reference posture; it acts below every level.
-/// - reference: "rest", or a map joint name -> values (other joints 0)
+/// The lowest-priority attraction towards a reference posture; it acts below every level. It never moves the root (the joints from the skeleton's root down to humanoid_root): a posture says how the body stands, not where or which way it faces.
+/// - reference: "neutral" (the skeleton's standing pose), "rest" (every value zero), or a map joint name -> values (other joints 0)
 /// - gain: attraction per iteration, 0 to 1
 /// - opts: options: name, recruit, ramp, active
 fn posture(reference: Map, gain: float, opts: Map) -> Handle;
@@ -168,6 +168,14 @@ fn device(uri: String) -> ();
 
 
 // ----- Solver
+
+/// Freezes a joint at its neutral value (out of the solver's scope), like the helper bones an imported rig locks by default (primo inspect lists them).
+/// - joint: joint name or alias
+fn lock(joint: String) -> ();
+
+/// Frees a joint the skeleton locks by default (a twist bone, a finger with a sensor on it).
+/// - joint: joint name or alias
+fn unlock(joint: String) -> ();
 
 /// Solver settings for this recipe.
 /// - options: mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us

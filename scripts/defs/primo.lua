@@ -150,8 +150,8 @@ function primo.upright(effector, opts) end
 ---@return primo.Handle
 function primo.joint_target(joint, values, opts) end
 
---- The lowest-priority attraction towards a reference posture; it acts below every level.
----@param reference "rest"|table<string, number[]> "rest", or a map joint name -> values (other joints 0)
+--- The lowest-priority attraction towards a reference posture; it acts below every level. It never moves the root (the joints from the skeleton's root down to humanoid_root): a posture says how the body stands, not where or which way it faces.
+---@param reference "neutral"|"rest"|table<string, number[]> "neutral" (the skeleton's standing pose), "rest" (every value zero), or a map joint name -> values (other joints 0)
 ---@param gain number attraction per iteration, 0 to 1
 ---@param opts? primo.Options options: name, recruit, ramp, active
 ---@return primo.Handle
@@ -226,6 +226,14 @@ function primo.device(uri) end
 
 
 -- ----- Solver
+
+--- Freezes a joint at its neutral value (out of the solver's scope), like the helper bones an imported rig locks by default (primo inspect lists them).
+---@param joint string joint name or alias
+function primo.lock(joint) end
+
+--- Frees a joint the skeleton locks by default (a twist bone, a finger with a sensor on it).
+---@param joint string joint name or alias
+function primo.unlock(joint) end
 
 --- Solver settings for this recipe.
 ---@param options primo.SolverOptions mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us

@@ -1,7 +1,7 @@
 //! `primo inspect FILE`: a summary of a recording, a motion clip or a skeleton.
 
 use crate::recordings::{self, extension, Recording};
-use crate::skeleton::{DofKind, Skeleton};
+use crate::skeleton::{aliases::apply_builtin_aliases, helpers, DofKind, LimitSource, NeutralOrigin, Skeleton};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -97,7 +97,17 @@ fn print_skeleton(s: &Skeleton) {
         s.total_mass_kg(),
         s.up
     );
-    println!("  {:<28} {:<20} {:>8}  dofs (limits in degrees or metres)", "joint", "parent", "mass kg");
+    let origin = match &s.neutral_origin {
+        NeutralOrigin::Zero => "the zero pose".to_string(),
+        NeutralOrigin::File => "given by the file".to_string(),
+        NeutralOrigin::CalibrationFrame { frame, kind } => format!("from the {kind} of frame {frame}, re-posed"),
+        NeutralOrigin::Posed => "posed from the alias-mapped chains".to_string(),
+    };
+    println!("  neutral pose: {origin}");
+    println!(
+        "  {:<28} {:<20} {:>8}  dofs: neutral value [limits] (degrees or metres; limits from: f file, a ASF, h mapped from humanoid)",
+        "joint", "parent", "mass kg"
+    );
     for (i, j) in s.joints().iter().enumerate() {
         let parent = j.parent.map(|p| s.joint(p).name.as_str()).unwrap_or("-");
         let dofs: Vec<String> = s
@@ -109,14 +119,44 @@ fn print_skeleton(s: &Skeleton) {
                     DofKind::Rotation => ("R", 180.0 / std::f64::consts::PI),
                     DofKind::Translation => ("T", 1.0),
                 };
+                let neutral = if dof.neutral == 0.0 { String::new() } else { format!("={:.1}", dof.neutral * scale) };
+                let source = match dof.limit_source {
+                    LimitSource::Given => "f",
+                    LimitSource::Asf => "a",
+                    LimitSource::Humanoid => "h",
+                };
                 match dof.limits {
-                    Some((lo, hi)) => format!("{kind}{axis}[{:.0},{:.0}]", lo * scale, hi * scale),
-                    None => format!("{kind}{axis}"),
+                    Some((lo, hi)) => format!("{kind}{axis}{neutral}[{:.0},{:.0}]{source}", lo * scale, hi * scale),
+                    None => format!("{kind}{axis}{neutral}"),
                 }
             })
             .collect();
-        println!("  {:<28} {:<20} {:>8.3}  {}", j.name, parent, j.mass_kg, dofs.join(" "));
+        let locked = if s.is_locked(i) { " (locked)" } else { "" };
+        println!("  {:<28} {:<20} {:>8.3}  {}{locked}", j.name, parent, j.mass_kg, dofs.join(" "));
     }
+    let mut named = s.clone();
+    apply_builtin_aliases(&mut named);
+    let locked = s.locked_joints();
+    println!("  locked by default ({} joints; a recipe's unlock(joint) frees one):", locked.len());
+    for j in locked {
+        let why = helpers::helper_reason(&named, j).unwrap_or_else(|| "given by the file".into());
+        println!("    {:<28} {why}", s.joint(j).name);
+    }
+    let mut counts = [0usize; 4];
+    for d in 0..s.dof_count() {
+        let dof = s.dof(d);
+        let k = match (dof.limits, dof.limit_source) {
+            (None, _) => 3,
+            (Some(_), LimitSource::Given) => 0,
+            (Some(_), LimitSource::Asf) => 1,
+            (Some(_), LimitSource::Humanoid) => 2,
+        };
+        counts[k] += 1;
+    }
+    println!(
+        "  limits: {} dofs from the file, {} from ASF limits, {} mapped from the humanoid, {} none",
+        counts[0], counts[1], counts[2], counts[3]
+    );
 }
 
 /// The recipes' H-Anim names on this skeleton: which joint answers to each and by which rule, what

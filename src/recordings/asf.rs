@@ -672,6 +672,14 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
         return Err(RecordingError::format(path, Location::Whole, "internal error: joint order changed"));
     }
     skeleton.up = guess_up_axis(&skeleton, &Posture { q: vec![0.0; skeleton.dof_count()] });
+    for d in 0..skeleton.dof_count() {
+        if let Some(limits) = skeleton.dof(d).limits {
+            let _ = skeleton.set_dof_limits(d, Some(limits), crate::skeleton::LimitSource::Asf);
+        }
+    }
+    // Neutral pose by posing (the ASF has no frames), helper locks, humanoid limits where the file
+    // gives none; this also sets `up` to the neutral pose's up axis.
+    crate::skeleton::neutral::apply_import_policy(&mut skeleton, &[]);
     Ok(AsfSkeleton { skeleton, units_m, angles_in_degrees: degrees, layout })
 }
 

@@ -567,6 +567,9 @@ pub fn read_bvh_str(text: &str, units_m: f64, path: &Path) -> Result<MotionClip,
         postures.push(Posture { q });
     }
     skeleton.up = guess_up_axis(&skeleton, &Posture { q: vec![0.0; n_dofs] });
+    // Neutral pose (from a calibration first frame or by posing), helper locks, mapped limits; this
+    // also sets `up` to the neutral pose's up axis.
+    crate::skeleton::neutral::apply_import_policy(&mut skeleton, &postures);
     Ok(MotionClip { skeleton, postures, rate_hz })
 }
 

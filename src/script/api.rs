@@ -32,7 +32,7 @@ pub enum Ty {
     Recruit,
     /// An array of numbers.
     Values,
-    /// `"rest"` or a map joint name -> values.
+    /// `"neutral"`, `"rest"` or a map joint name -> values.
     Reference,
     /// A vec3, a quaternion, `sensor(name)` or values, depending on the constraint.
     Goal,
@@ -95,7 +95,7 @@ impl Ty {
             Ty::Joints => "string[]",
             Ty::Recruit => "integer|string[]",
             Ty::Values => "number[]",
-            Ty::Reference => "\"rest\"|table<string, number[]>",
+            Ty::Reference => "\"neutral\"|\"rest\"|table<string, number[]>",
             Ty::Goal => "primo.Vec3|primo.Quat|primo.Sensor|number[]",
             Ty::ComTarget => "string[]|primo.Vec3|primo.Sensor",
             Ty::Lerpable => "number|primo.Vec3|primo.Quat",
@@ -287,13 +287,33 @@ pub static FUNCTIONS: &[ApiFn] = &[
         name: "posture",
         group: Group::Create,
         params: &[
-            req("reference", Ty::Reference, "\"rest\", or a map joint name -> values (other joints 0)"),
+            req(
+                "reference",
+                Ty::Reference,
+                "\"neutral\" (the skeleton's standing pose), \"rest\" (every value zero), or a map joint name -> values (other joints 0)",
+            ),
             req("gain", Ty::Num, "attraction per iteration, 0 to 1"),
             opt("opts", Ty::Opts, "options: name, recruit, ramp, active"),
         ],
         ret: Ty::Handle,
-        doc: "The lowest-priority attraction towards a reference posture; it acts below every level.",
+        doc: "The lowest-priority attraction towards a reference posture; it acts below every level. It never moves the root (the joints from the skeleton's root down to humanoid_root): a posture says how the body stands, not where or which way it faces.",
         call: |h, a| h.posture(a),
+    },
+    ApiFn {
+        name: "lock",
+        group: Group::Solver,
+        params: &[req("joint", Ty::Str, "joint name or alias")],
+        ret: Ty::Unit,
+        doc: "Freezes a joint at its neutral value (out of the solver's scope), like the helper bones an imported rig locks by default (primo inspect lists them).",
+        call: |h, a| h.set_lock(a, true),
+    },
+    ApiFn {
+        name: "unlock",
+        group: Group::Solver,
+        params: &[req("joint", Ty::Str, "joint name or alias")],
+        ret: Ty::Unit,
+        doc: "Frees a joint the skeleton locks by default (a twist bone, a finger with a sensor on it).",
+        call: |h, a| h.set_lock(a, false),
     },
     // ----- modify
     ApiFn {

@@ -592,10 +592,12 @@ impl Host {
         }
     }
 
-    /// The posture reference: "rest" or a map joint -> values (other joints 0).
+    /// The posture reference: "neutral" (the skeleton's standing pose), "rest" (the zero pose) or a
+    /// map joint -> values (other joints 0).
     fn reference(&self, func: &str, v: &Value) -> Result<Vec<f64>, HostError> {
         match v {
             Value::Str(s) if s == "rest" => Ok(Posture::rest(&self.skeleton).q),
+            Value::Str(s) if s == "neutral" => Ok(Posture::neutral(&self.skeleton).q),
             Value::Map(fields) => {
                 let mut q = vec![0.0; self.skeleton.dof_count()];
                 for (joint, values) in fields {
@@ -607,7 +609,7 @@ impl Host {
             }
             Value::Array(a) if a.is_empty() => Ok(vec![0.0; self.skeleton.dof_count()]),
             other => Err(HostError(format!(
-                "{func}: reference must be \"rest\" or a map of joint names to value arrays, got {}",
+                "{func}: reference must be \"neutral\", \"rest\" or a map of joint names to value arrays, got {}",
                 other.describe()
             ))),
         }
@@ -912,12 +914,13 @@ impl Host {
     }
 
     pub fn posture(&mut self, a: &Args) -> HostResult {
-        let reference = self.reference(a.func, a.value(0, "\"rest\" or a map of joint values")?)?;
+        let reference = self.reference(a.func, a.value(0, "\"neutral\", \"rest\" or a map of joint values")?)?;
         let gain = a.num(1)?;
         if gain < 0.0 {
             return Err(a.err(format!("gain must be >= 0, got {gain}")));
         }
         let label = match a.opt(0) {
+            Some(Value::Str(s)) if s == "neutral" => "posture(neutral)".to_string(),
             Some(Value::Str(_)) => "posture(rest)".to_string(),
             _ => "posture(reference)".to_string(),
         };
@@ -1012,6 +1015,18 @@ impl Host {
     }
 
     // ----- declarations -------------------------------------------------------------------------
+
+    /// `lock(joint)` / `unlock(joint)`: overrides the skeleton's default lock of one joint (see
+    /// [`crate::skeleton::helpers`]); the last call for a joint wins.
+    pub fn set_lock(&mut self, a: &Args, locked: bool) -> HostResult {
+        let j = self.joint(a.func, a.str(0)?)?;
+        if self.skeleton.joint(j).dofs.is_empty() {
+            return Err(a.err(format!("joint '{}' has no degree of freedom", self.joint_name(j))));
+        }
+        self.solver.locks.retain(|(k, _)| *k != j);
+        self.solver.locks.push((j, locked));
+        Ok(Value::Unit)
+    }
 
     pub fn solver_opts(&mut self, a: &Args) -> HostResult {
         let opts = a.map(0)?;

@@ -154,6 +154,8 @@ pub struct RecipeSolverOptions {
     pub tolerance: Option<f64>,
     pub damping: Option<f64>,
     pub budget_us: Option<u64>,
+    /// `lock(joint)` / `unlock(joint)`: (joint index, locked), one entry per joint, in call order.
+    pub locks: Vec<(usize, bool)>,
 }
 
 /// What a recipe asked for with `calibrate(options)` (see docs/calibration.md): calibrate marker

@@ -106,7 +106,9 @@ impl Session {
         let mut tasks = TaskSet::new();
         let mut recipe = LiveRecipe::new(recipe, options.watch)?;
         recipe.current_mut().install(&mut tasks, &skeleton);
-        let mut posture = Posture::rest(&skeleton);
+        // The first frame converges from the neutral standing pose (the zero pose of the default
+        // humanoid; on imported rigs the zero pose may have the limbs pointing anywhere).
+        let mut posture = Posture::neutral(&skeleton);
         align_up(&skeleton, &mut posture, options.up);
         let params = SolverParams::default();
         let mut s = Session {
@@ -207,6 +209,37 @@ impl Session {
             }
         }
         self.params = p;
+        self.apply_locks(&o.locks);
+    }
+
+    /// Locked joints (the skeleton's defaults, then the recipe's `lock`/`unlock`) leave the solver's
+    /// scope and are set to their neutral values.
+    fn apply_locks(&mut self, overrides: &[(usize, bool)]) {
+        let mut locked: Vec<bool> = (0..self.skeleton.joint_count()).map(|j| self.skeleton.is_locked(j)).collect();
+        for &(j, l) in overrides {
+            if let Some(slot) = locked.get_mut(j) {
+                *slot = l;
+            }
+        }
+        if !locked.iter().any(|&l| l) {
+            self.solver.set_scope(None);
+            return;
+        }
+        let mut free = Vec::new();
+        for (j, &l) in locked.iter().enumerate() {
+            if l {
+                // (a locked root keeps where the session put it: its neutral is not aligned with the
+                // world's up axis)
+                if j != self.skeleton.root() {
+                    for i in self.skeleton.dof_range(j) {
+                        self.posture.q[i] = self.skeleton.dof(i).neutral;
+                    }
+                }
+            } else {
+                free.push(j);
+            }
+        }
+        self.solver.set_scope(Some(free));
     }
 
     /// Processes one frame; returns the solve report.

@@ -33,8 +33,16 @@
 //! Names: each joint may list `aliases`, and the file may end with an `aliases` table from joint name
 //! to H-Anim name (or a list of names), `aliases: { "Bip01 Head": "skullbase" }`, the same map as an
 //! `--aliases` file (see [`super::aliases`]); a table entry naming no joint is an error.
+//!
+//! Two optional joint fields describe the skeleton's neutral standing pose (see
+//! [`super::neutral`]): `neutral: [...]`, the joint's values in that pose, one per degree of freedom
+//! in the order of `dofs` (degrees for rotations, metres for translations; absent: zeros), and
+//! `locked: true`, which freezes the joint there unless a recipe calls `unlock` (helper bones, see
+//! [`super::helpers`]). A skeleton whose zero pose is its standing pose (the default humanoid) needs
+//! neither. [`skeleton_to_ron`] (behind `primo calibrate --out`) writes both, so an imported rig's derived
+//! neutral pose and locks survive a round trip through RON.
 
-use super::{Dof, JointSpec, Skeleton, UpAxis};
+use super::{Dof, JointSpec, NeutralOrigin, Skeleton, UpAxis};
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -80,6 +88,17 @@ pub struct JointFile {
     pub mass: f64,
     #[serde(default)]
     pub com: (f64, f64, f64),
+    /// Values of the joint's degrees of freedom in the neutral standing pose (degrees for rotations,
+    /// metres for translations), one per dof; absent: zeros.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub neutral: Vec<f64>,
+    /// Frozen at its neutral values unless a recipe unlocks it.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub locked: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -99,6 +118,9 @@ pub struct SkeletonFile {
     pub aliases: std::collections::BTreeMap<String, super::aliases::OneOrMany>,
 }
 
+/// Radians per degree.
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
 fn default_name() -> String {
     "skeleton".into()
 }
@@ -111,7 +133,21 @@ impl SkeletonFile {
     pub fn into_skeleton(self) -> Result<Skeleton, String> {
         let mut table_aliases = self.aliases;
         let mut specs = Vec::with_capacity(self.joints.len());
+        // (joint name, neutral values in file units, locked), applied once the skeleton is built.
+        let mut extras: Vec<(String, Vec<f64>, bool)> = Vec::new();
         for j in self.joints {
+            if !j.neutral.is_empty() && j.neutral.len() != j.dofs.len() {
+                return Err(format!(
+                    "joint '{}': neutral has {} values for {} degrees of freedom",
+                    j.name,
+                    j.neutral.len(),
+                    j.dofs.len()
+                ));
+            }
+            if j.locked && j.dofs.is_empty() {
+                return Err(format!("joint '{}': locked, but it has no degree of freedom", j.name));
+            }
+            extras.push((j.name.clone(), j.neutral.clone(), j.locked));
             let mut dofs = Vec::with_capacity(j.dofs.len());
             for d in &j.dofs {
                 let (rot, axis, lim) = match d {
@@ -164,7 +200,25 @@ impl SkeletonFile {
         if let Some(missing) = table_aliases.keys().next() {
             return Err(format!("aliases: no joint '{missing}'"));
         }
-        Skeleton::with_name(&self.name, self.up, specs).map_err(|e| e.to_string())
+        let mut skeleton = Skeleton::with_name(&self.name, self.up, specs).map_err(|e| e.to_string())?;
+        let mut neutral = vec![0.0; skeleton.dof_count()];
+        let mut given = false;
+        for (name, values, locked) in extras {
+            let Some(j) = skeleton.joint_index(&name) else { continue };
+            for (k, v) in values.iter().enumerate() {
+                let i = skeleton.dof_start(j) + k;
+                let scale = if skeleton.dof(i).kind == super::DofKind::Rotation { DEG } else { 1.0 };
+                neutral[i] = v * scale;
+                given = true;
+            }
+            if locked {
+                skeleton.set_locked(j, true);
+            }
+        }
+        if given {
+            skeleton.set_neutral(&neutral, NeutralOrigin::File).map_err(|e| e.to_string())?;
+        }
+        Ok(skeleton)
     }
 
     /// The file form of a skeleton (limits back in degrees), for `primo calibrate --out` and converters.
@@ -214,6 +268,15 @@ impl SkeletonFile {
                     .collect(),
                 mass: j.mass_kg,
                 com: j.com_local_m.into(),
+                neutral: if j.dofs.iter().all(|d| d.neutral == 0.0) {
+                    Vec::new()
+                } else {
+                    j.dofs
+                        .iter()
+                        .map(|d| if d.kind == super::DofKind::Rotation { d.neutral / DEG } else { d.neutral })
+                        .collect()
+                },
+                locked: !j.dofs.is_empty() && j.dofs.iter().all(|d| d.locked),
             })
             .collect();
         SkeletonFile { name: skeleton.name.clone(), up: skeleton.up, source: None, joints, aliases: Default::default() }

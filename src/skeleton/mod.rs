@@ -33,6 +33,9 @@
 pub mod aliases;
 pub mod automap;
 pub mod file;
+pub mod helpers;
+pub mod limits;
+pub mod neutral;
 
 use glam::{DQuat, DVec3};
 use std::collections::HashMap;
@@ -47,7 +50,34 @@ pub enum DofKind {
     Translation,
 }
 
+/// Where the limits of a degree of freedom come from (`primo inspect` lists it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LimitSource {
+    /// Given with the skeleton: a skeleton file, or code that built it.
+    #[default]
+    Given,
+    /// The `limits` of an ASF file.
+    Asf,
+    /// The default humanoid's anatomical range, mapped onto this joint (see [`limits`]).
+    Humanoid,
+}
+
+impl LimitSource {
+    pub fn describe(self) -> &'static str {
+        match self {
+            LimitSource::Given => "file",
+            LimitSource::Asf => "ASF",
+            LimitSource::Humanoid => "mapped from humanoid",
+        }
+    }
+}
+
 /// One degree of freedom of a joint.
+///
+/// Besides its axis and limits, a degree of freedom carries its value in the skeleton's neutral
+/// standing pose and whether it is locked there by default. Both live here, next to the limits,
+/// rather than in side tables of [`Skeleton`], so that every way of deriving a skeleton from another
+/// (scaling, calibration, file round trips) keeps them without knowing about them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dof {
     pub kind: DofKind,
@@ -55,14 +85,27 @@ pub struct Dof {
     pub axis: DVec3,
     /// Lower and upper bound: radians for rotations, metres for translations. `None` is unbounded.
     pub limits: Option<(f64, f64)>,
+    /// Where `limits` come from (meaningless when `limits` is `None`).
+    pub limit_source: LimitSource,
+    /// Value in the neutral standing pose (radians or metres); see [`Skeleton::neutral`].
+    pub neutral: f64,
+    /// Frozen at `neutral` unless a recipe unlocks its joint (helper bones: twist, jaw, eyes, ...).
+    pub locked: bool,
 }
 
 impl Dof {
     pub fn rotation(axis: DVec3, limits: Option<(f64, f64)>) -> Self {
-        Dof { kind: DofKind::Rotation, axis: axis.normalize(), limits }
+        Dof {
+            kind: DofKind::Rotation,
+            axis: axis.normalize(),
+            limits,
+            limit_source: LimitSource::Given,
+            neutral: 0.0,
+            locked: false,
+        }
     }
     pub fn translation(axis: DVec3, limits: Option<(f64, f64)>) -> Self {
-        Dof { kind: DofKind::Translation, axis: axis.normalize(), limits }
+        Dof { kind: DofKind::Translation, ..Self::rotation(axis, limits) }
     }
     pub fn rot_x(limits: Option<(f64, f64)>) -> Self {
         Self::rotation(DVec3::X, limits)
@@ -184,12 +227,31 @@ impl UpAxis {
     }
 }
 
+/// How a skeleton's neutral pose was obtained (`primo inspect` says it).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum NeutralOrigin {
+    /// Every value zero: the skeleton's zero pose is its standing pose (the default humanoid), or no
+    /// one said otherwise.
+    #[default]
+    Zero,
+    /// Given by a skeleton file.
+    File,
+    /// Derived on import from a calibration frame of the clip (0-based frame index and what it was:
+    /// "T-pose" or "A-pose"), then re-posed (see [`neutral`]).
+    CalibrationFrame { frame: usize, kind: &'static str },
+    /// Derived on import by posing the skeleton's alias-mapped chains (see [`neutral`]).
+    Posed,
+}
+
 /// The immutable body model. See the module documentation.
 #[derive(Debug, Clone)]
 pub struct Skeleton {
     pub name: String,
-    /// The axis that points up in this skeleton's rest pose.
+    /// The axis that points up in this skeleton's neutral pose (for skeletons whose zero pose is their
+    /// standing pose, the same as in the zero pose).
     pub up: UpAxis,
+    /// Where the neutral pose (the `neutral` of every degree of freedom) comes from.
+    pub neutral_origin: NeutralOrigin,
     joints: Vec<Joint>,
     /// `dof_start[j]` is the index of joint j's first degree of freedom in a posture vector.
     dof_start: Vec<usize>,
@@ -357,6 +419,7 @@ impl Skeleton {
             id: NEXT_SKELETON_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             name: name.to_string(),
             up,
+            neutral_origin: NeutralOrigin::Zero,
             joints,
             dof_start,
             dof_joint,
@@ -419,6 +482,12 @@ impl Skeleton {
         let j = self.dof_joint[dof];
         &self.joints[j].dofs[dof - self.dof_start[j]]
     }
+    /// The degree of freedom with posture index `dof`, for the import policy (which changes only
+    /// neutral values, locks and limits, never what forward kinematics reads).
+    pub(crate) fn dof_mut(&mut self, dof: usize) -> &mut Dof {
+        let j = self.dof_joint[dof];
+        &mut self.joints[j].dofs[dof - self.dof_start[j]]
+    }
     pub fn children(&self, index: usize) -> &[usize] {
         &self.children[index]
     }
@@ -469,5 +538,80 @@ impl Skeleton {
     /// Index of the root joint (always 0).
     pub fn root(&self) -> usize {
         0
+    }
+
+    /// The neutral standing pose, one value per degree of freedom (radians or metres). It is the
+    /// target of `posture("neutral")` and the value of locked joints; distinct from the zero pose,
+    /// which on rigs exported from animation packages (joint frames along the bones) is no pose a
+    /// body takes.
+    pub fn neutral(&self) -> Vec<f64> {
+        self.joints.iter().flat_map(|j| j.dofs.iter().map(|d| d.neutral)).collect()
+    }
+
+    /// Replaces the neutral pose (one value per degree of freedom).
+    pub fn set_neutral(&mut self, q: &[f64], origin: NeutralOrigin) -> Result<(), SkeletonError> {
+        if q.len() != self.dof_count {
+            return Err(SkeletonError::Invalid {
+                joint: self.name.clone(),
+                what: format!("neutral pose has {} values for {} degrees of freedom", q.len(), self.dof_count),
+            });
+        }
+        if let Some(i) = q.iter().position(|v| !v.is_finite()) {
+            return Err(SkeletonError::Invalid {
+                joint: self.joints[self.dof_joint[i]].name.clone(),
+                what: "neutral value is not finite".into(),
+            });
+        }
+        let mut k = 0;
+        for j in &mut self.joints {
+            for d in &mut j.dofs {
+                d.neutral = q[k];
+                k += 1;
+            }
+        }
+        self.neutral_origin = origin;
+        Ok(())
+    }
+
+    /// Locks or unlocks every degree of freedom of a joint by default (a session freezes locked
+    /// joints at their neutral values; a recipe may override it).
+    pub fn set_locked(&mut self, joint: usize, locked: bool) {
+        for d in &mut self.joints[joint].dofs {
+            d.locked = locked;
+        }
+    }
+
+    /// True when the joint has degrees of freedom and they are locked by default.
+    pub fn is_locked(&self, joint: usize) -> bool {
+        let dofs = &self.joints[joint].dofs;
+        !dofs.is_empty() && dofs.iter().all(|d| d.locked)
+    }
+
+    /// The joints locked by default, in skeleton order.
+    pub fn locked_joints(&self) -> Vec<usize> {
+        (0..self.joints.len()).filter(|&j| self.is_locked(j)).collect()
+    }
+
+    /// Sets the limits of one degree of freedom (posture index) and says where they come from.
+    /// Limits that are not an interval are refused.
+    pub fn set_dof_limits(
+        &mut self,
+        dof: usize,
+        limits: Option<(f64, f64)>,
+        source: LimitSource,
+    ) -> Result<(), SkeletonError> {
+        let j = self.dof_joint[dof];
+        if let Some((lo, hi)) = limits {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(SkeletonError::Invalid {
+                    joint: self.joints[j].name.clone(),
+                    what: format!("limits ({lo}, {hi}) are not an interval"),
+                });
+            }
+        }
+        let d = &mut self.joints[j].dofs[dof - self.dof_start[j]];
+        d.limits = limits;
+        d.limit_source = source;
+        Ok(())
     }
 }

@@ -505,6 +505,22 @@ pub fn recruit_mask(skeleton: &Skeleton, task: &Task, scope: &[bool], mask: &mut
             }
         }
     }
+    if matches!(task.kind, TaskKind::Posture { .. }) {
+        for j in root_chain(skeleton) {
+            for i in skeleton.dof_range(j) {
+                mask[i] = false;
+            }
+        }
+    }
+}
+
+/// The joints a posture attraction leaves out: the skeleton's root, which places and turns the whole
+/// body. Pulling it towards reference values would pull the body towards the world origin or a fixed
+/// heading, which no reference posture means. (On rigs with a floor-level reference bone as root, the
+/// pelvis below it stays in the attraction: it only says how the pelvis sits on the reference bone,
+/// which carries the heading.)
+pub fn root_chain(skeleton: &Skeleton) -> Vec<usize> {
+    vec![skeleton.root()]
 }
 
 /// The error of a task now, as a vector (metres or radians) with its row count; `None` for tasks that

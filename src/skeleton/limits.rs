@@ -1,0 +1,144 @@
+//! Anatomical limits for imported skeletons, mapped from the default humanoid.
+//!
+//! A BVH file has no limits, and without them a solver bends knees backwards whenever that meets a
+//! goal sooner. The default humanoid (`skeletons/humanoid.ron`) has the clinical ranges of motion
+//! (AAOS, Kapandji), measured from the anatomical standing pose, which is its zero pose. An imported
+//! joint has Euler channels about its own local axes, whose anatomical meaning depends on the rig: a
+//! knee's flexion may be its `Xrotation` on one rig and its `Zrotation`, negated, on another. So the
+//! mapping goes through the world, in the neutral pose ([`super::neutral`]), where both skeletons
+//! stand the same way:
+//!
+//! - each skeleton's body axes (forward, left, up) are found from its hips and head;
+//! - every rotation degree of freedom of a mapped joint has a world axis in the neutral pose, written
+//!   in those body axes; so has every degree of freedom of the humanoid's joint of the same H-Anim
+//!   name, in its zero pose;
+//! - an imported degree of freedom takes the range of the humanoid's degree of freedom whose axis is
+//!   within about 25 degrees of its own (|cos| >= 0.9), the sign of the cosine saying whether positive
+//!   values turn the same way (a knee axis pointing right instead of left flips the range), and the
+//!   range is placed around the neutral value: `neutral + sign * (min, max)`. Rotating about parallel
+//!   axes through the same joint moves the bone the same way, so a knee whose flexion axis is matched
+//!   this way bends its shank backwards for the humanoid's flexion values and cannot hyperextend past
+//!   the neutral (straight) leg;
+//! - an axis that matches none (an oblique channel, or one the humanoid's joint does not have, such
+//!   as a knee's second and third channels) is left unlimited, and the note says so.
+//!
+//! Mapped joints: the hips, knees, shoulders, elbows, the spine (`vl5`, `vt10`), the neck (`vc7`)
+//! and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
+
+use super::{file::parse_skeleton_ron, neutral::body_axes, DofKind, LimitSource, Skeleton};
+use crate::kinematics::{forward_kinematics, FkBuffer};
+use crate::posture::Posture;
+use glam::DVec3;
+
+/// The default humanoid, whose ranges are mapped.
+const HUMANOID_RON: &str = include_str!("../../skeletons/humanoid.ron");
+
+/// The H-Anim joints whose ranges are mapped.
+pub const MAPPED_JOINTS: &[&str] = &[
+    "vl5",
+    "vt10",
+    "vc7",
+    "skullbase",
+    "l_hip",
+    "r_hip",
+    "l_knee",
+    "r_knee",
+    "l_shoulder",
+    "r_shoulder",
+    "l_elbow",
+    "r_elbow",
+];
+
+/// |cos| between two axes above which they are taken for the same axis (about 25 degrees).
+const SAME_AXIS_COS: f64 = 0.9;
+
+/// The default humanoid skeleton (the one shipped in `skeletons/humanoid.ron`).
+pub fn default_humanoid() -> Result<Skeleton, String> {
+    parse_skeleton_ron(HUMANOID_RON)
+}
+
+/// Maps the humanoid's ranges onto `skeleton` (which must carry H-Anim aliases and its neutral pose);
+/// returns one note per mapped joint.
+pub fn map_humanoid_limits(skeleton: &mut Skeleton) -> Vec<String> {
+    let Ok(humanoid) = default_humanoid() else {
+        return vec!["the default humanoid could not be read: no limits mapped".into()];
+    };
+    map_limits_from(&humanoid, skeleton)
+}
+
+/// Maps the ranges of `reference` (in its zero pose) onto `skeleton` (in its neutral pose).
+pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<String> {
+    let mut notes = Vec::new();
+    let mut ref_fk = FkBuffer::new(reference);
+    forward_kinematics(reference, &Posture { q: vec![0.0; reference.dof_count()] }, &mut ref_fk);
+    let mut fk = FkBuffer::new(skeleton);
+    forward_kinematics(skeleton, &Posture { q: skeleton.neutral() }, &mut fk);
+    let (Some(ref_axes), Some(axes)) = (body_axes(reference, &ref_fk), body_axes(skeleton, &fk)) else {
+        notes.push("no body axes (pelvis, head, hips): no limits mapped".into());
+        return notes;
+    };
+    let in_body = |(f, l, u): (DVec3, DVec3, DVec3), v: DVec3| DVec3::new(v.dot(f), v.dot(l), v.dot(u));
+    for name in MAPPED_JOINTS {
+        let (Some(h), Some(j)) = (reference.joint_index(name), skeleton.joint_index(name)) else { continue };
+        if j == skeleton.root() {
+            continue;
+        }
+        let joint_name = skeleton.joint(j).name.clone();
+        if skeleton.joint(j).dofs.iter().any(|d| d.limits.is_some()) {
+            notes.push(format!("{name} ({joint_name}): has limits already, kept"));
+            continue;
+        }
+        let mut parts = Vec::new();
+        let mut taken = vec![false; reference.joint(h).dofs.len()];
+        for i in skeleton.dof_range(j) {
+            if skeleton.dof(i).kind != DofKind::Rotation {
+                continue;
+            }
+            let axis = in_body(axes, fk.dof_axis_world[i]);
+            let best = reference
+                .dof_range(h)
+                .enumerate()
+                .filter(|(k, r)| !taken[*k] && reference.dof(*r).kind == DofKind::Rotation)
+                .map(|(k, r)| (k, r, axis.dot(in_body(ref_axes, ref_fk.dof_axis_world[r]))))
+                .max_by(|a, b| a.2.abs().total_cmp(&b.2.abs()));
+            let channel = i - skeleton.dof_start(j) + 1;
+            match best {
+                Some((k, r, cos)) if cos.abs() >= SAME_AXIS_COS => {
+                    let Some((lo, hi)) = reference.dof(r).limits else {
+                        parts.push(format!("dof {channel}: the humanoid's axis has no limits"));
+                        continue;
+                    };
+                    taken[k] = true;
+                    let n = skeleton.dof(i).neutral;
+                    let (a, b) = if cos > 0.0 { (n + lo, n + hi) } else { (n - hi, n - lo) };
+                    if skeleton.set_dof_limits(i, Some((a, b)), LimitSource::Humanoid).is_ok() {
+                        parts.push(format!(
+                            "dof {channel}: {}{} of the humanoid's dof {} ({:.0}..{:.0} deg)",
+                            if cos > 0.0 { "" } else { "-" },
+                            axis_label(reference, r),
+                            r - reference.dof_start(h) + 1,
+                            a.to_degrees(),
+                            b.to_degrees()
+                        ));
+                    }
+                }
+                _ => parts.push(format!("dof {channel}: ambiguous axis, unlimited")),
+            }
+        }
+        notes.push(format!("{name} ({joint_name}): {}", parts.join("; ")));
+    }
+    notes
+}
+
+fn axis_label(skeleton: &Skeleton, dof: usize) -> &'static str {
+    let a = skeleton.dof(dof).axis;
+    if a == DVec3::X {
+        "Rx"
+    } else if a == DVec3::Y {
+        "Ry"
+    } else if a == DVec3::Z {
+        "Rz"
+    } else {
+        "R"
+    }
+}

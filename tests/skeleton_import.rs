@@ -1,0 +1,360 @@
+//! The import policy of BVH/ASF skeletons: the neutral standing pose, helper locks and anatomical
+//! limits mapped from the default humanoid, on a synthetic rig built in code (every bone along +Y in
+//! the zero pose, as rigs exported from animation packages are) and on the shared clips of
+//! `../shared/data` (skipped, with a message, when the data is absent).
+
+use glam::DVec3;
+use primo::eval::{self, parse_sensor_spec};
+use primo::frame::SensorFrame;
+use primo::kinematics::{forward_kinematics, FkBuffer};
+use primo::recordings::bvh::read_bvh;
+use primo::script::{Language, Recipe};
+use primo::session::{Mode, Session, SessionOptions};
+use primo::skeleton::{
+    aliases::apply_builtin_aliases, file, limits, neutral, Dof, JointSpec, LimitSource, NeutralOrigin, Skeleton,
+};
+use primo::Posture;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
+}
+
+fn shared(file: &str) -> Option<PathBuf> {
+    let p = data_dir().join(file);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent", p.display());
+        None
+    }
+}
+
+fn zyx() -> Vec<Dof> {
+    vec![Dof::rot_z(None), Dof::rot_y(None), Dof::rot_x(None)]
+}
+
+/// A rig in the style of an animation package's export: the root is the pelvis, every joint frame is
+/// parallel to the pelvis's in the zero pose and every bone runs along +Y, so in the zero pose the
+/// legs and arms point up along the spine. The pelvis's left is +X.
+fn dcc_rig() -> Skeleton {
+    let y = |l: f64| DVec3::new(0.0, l, 0.0);
+    let mut specs = vec![
+        JointSpec::root("humanoid_root").with_dofs(Dof::free_root()),
+        JointSpec::child("vl5", "humanoid_root", y(0.10)).with_dofs(zyx()),
+        JointSpec::child("vt10", "vl5", y(0.22)).with_dofs(zyx()),
+        JointSpec::child("vc7", "vt10", y(0.20)).with_dofs(zyx()),
+        JointSpec::child("skullbase", "vc7", y(0.10)).with_dofs(zyx()),
+        JointSpec::child("skull_tip", "skullbase", y(0.16)),
+    ];
+    for (side, x) in [("l", 1.0), ("r", -1.0)] {
+        let n = |s: &str| format!("{side}_{s}");
+        let c =
+            |name: &str, parent: &str, offset: DVec3| JointSpec::child(&n(name), &n(parent), offset).with_dofs(zyx());
+        specs.push(JointSpec::child(&n("hip"), "humanoid_root", DVec3::new(0.09 * x, -0.02, 0.0)).with_dofs(zyx()));
+        specs.push(c("knee", "hip", y(0.42)));
+        specs.push(c("ankle", "knee", y(0.44)));
+        specs.push(c("metatarsophalangeal", "ankle", y(0.14)));
+        specs.push(JointSpec::child(&n("toe_tip"), &n("metatarsophalangeal"), y(0.07)));
+        specs.push(JointSpec::child(&n("sternoclavicular"), "vt10", DVec3::new(0.02 * x, 0.18, 0.0)).with_dofs(zyx()));
+        specs.push(c("shoulder", "sternoclavicular", y(0.16)));
+        specs.push(c("elbow", "shoulder", y(0.28)));
+        specs.push(c("wrist", "elbow", y(0.27)));
+        specs.push(JointSpec::child(&n("forearm_twist"), &n("elbow"), y(0.13)).with_dofs(zyx()));
+        specs.push(c("index1", "wrist", y(0.09)));
+        specs.push(JointSpec::child(&n("hand_tip"), &n("index1"), y(0.09)));
+    }
+    Skeleton::with_name("dcc", primo::skeleton::UpAxis::Y, specs).expect("valid rig")
+}
+
+fn positions(skeleton: &Skeleton, q: &[f64]) -> FkBuffer {
+    let mut fk = FkBuffer::new(skeleton);
+    forward_kinematics(skeleton, &Posture { q: q.to_vec() }, &mut fk);
+    fk
+}
+
+fn at(skeleton: &Skeleton, fk: &FkBuffer, name: &str) -> DVec3 {
+    fk.joint_position(skeleton.joint_index(name).unwrap_or_else(|| panic!("no joint {name}")))
+}
+
+fn assert_near(a: DVec3, b: DVec3, tol_m: f64, what: &str) {
+    assert!((a - b).length() < tol_m, "{what}: {a} vs {b} ({:.4} m apart)", (a - b).length());
+}
+
+#[test]
+fn a_rig_with_bones_along_y_is_posed_standing() {
+    let mut rig = dcc_rig();
+    let summary = neutral::apply_import_policy(&mut rig, &[]);
+    assert_eq!(summary.neutral, NeutralOrigin::Posed);
+    assert_eq!(rig.up, primo::skeleton::UpAxis::Y);
+    let fk = positions(&rig, &rig.neutral());
+    let (up, left, forward) = (DVec3::Y, DVec3::X, DVec3::X.cross(DVec3::Y));
+    for side in ["l", "r"] {
+        let p = |n: &str| at(&rig, &fk, &format!("{side}_{n}"));
+        let out = if side == "l" { left } else { -left };
+        assert_near(p("knee"), p("hip") - up * 0.42, 1e-4, "knee below the hip");
+        assert_near(p("ankle"), p("knee") - up * 0.44, 1e-4, "ankle below the knee");
+        let foot = (p("metatarsophalangeal") - p("ankle")) / 0.14;
+        assert!(foot.dot(forward) > 0.9 && foot.dot(up) < -0.2, "{side} foot forward and down: {foot}");
+        assert_near(p("shoulder"), p("sternoclavicular") + out * 0.16, 1e-4, "clavicle outwards");
+        assert_near(p("elbow"), p("shoulder") - up * 0.28, 1e-4, "upper arm hanging");
+        assert_near(p("wrist"), p("elbow") - up * 0.27, 1e-4, "forearm hanging");
+    }
+    // The spine keeps its (straight) shape, the head above the pelvis.
+    let head = at(&rig, &fk, "skullbase") - at(&rig, &fk, "humanoid_root");
+    assert!(head.normalize().dot(up) > 0.999, "{head}");
+    // Digits and twist bones are locked, the limbs are not.
+    for locked in ["l_index1", "r_forearm_twist"] {
+        assert!(rig.is_locked(rig.joint_index(locked).unwrap_or(0)), "{locked} should be locked");
+    }
+    for free in ["l_knee", "l_shoulder", "vt10", "r_wrist"] {
+        assert!(!rig.is_locked(rig.joint_index(free).unwrap_or(0)), "{free} should be free");
+    }
+}
+
+/// The knee of the synthetic rig: its mapped flexion range bends the shank backwards (never
+/// forwards) and stops at the straight leg.
+#[test]
+fn mapped_knee_limits_bend_the_shank_backwards_only() {
+    let mut rig = dcc_rig();
+    neutral::apply_import_policy(&mut rig, &[]);
+    let forward = DVec3::X.cross(DVec3::Y);
+    for side in ["l", "r"] {
+        let knee = rig.joint_index(&format!("{side}_knee")).unwrap_or(0);
+        let mapped: Vec<usize> = rig
+            .dof_range(knee)
+            .filter(|&i| rig.dof(i).limit_source == LimitSource::Humanoid && rig.dof(i).limits.is_some())
+            .collect();
+        assert_eq!(mapped.len(), 1, "one flexion axis on the {side} knee");
+        let i = mapped[0];
+        let (lo, hi) = rig.dof(i).limits.unwrap_or_default();
+        let n = rig.dof(i).neutral;
+        // one end of the range is the straight leg, the other 140 degrees of flexion away
+        assert!(((hi - lo).to_degrees() - 140.0).abs() < 1e-6, "{lo} {hi}");
+        assert!((n - lo).abs() < 1e-9 || (n - hi).abs() < 1e-9, "the neutral (straight) leg is a limit");
+        let flexed = if (n - lo).abs() < 1e-9 { lo + 0.5 } else { hi - 0.5 };
+        let mut q = rig.neutral();
+        q[i] = flexed;
+        let bent = positions(&rig, &q);
+        let straight = positions(&rig, &rig.neutral());
+        let ankle = format!("{side}_ankle");
+        let moved = at(&rig, &bent, &ankle) - at(&rig, &straight, &ankle);
+        assert!(moved.dot(forward) < -0.1, "{side} knee flexion must move the ankle backwards: {moved}");
+    }
+}
+
+#[test]
+fn calibration_poses_are_recognised_and_motion_is_not() {
+    let humanoid = limits::default_humanoid().expect("humanoid.ron parses");
+    let zero = Posture::rest(&humanoid);
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &zero), None, "arms hanging: no calibration pose");
+    let arms = |deg_l: f64, deg_r: f64| {
+        let mut p = zero.clone();
+        for (side, deg) in [("l_shoulder", deg_l), ("r_shoulder", deg_r)] {
+            let j = humanoid.joint_index(side).unwrap_or(0);
+            p.q[humanoid.dof_start(j) + 1] = deg.to_radians(); // Ry: abduction (+ left, - right)
+        }
+        p
+    };
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &arms(90.0, -90.0)), Some("T-pose"));
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &arms(45.0, -45.0)), Some("A-pose"));
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &arms(90.0, -30.0)), None, "one arm out");
+    let mut kneeling = arms(90.0, -90.0);
+    let knee = humanoid.joint_index("l_knee").unwrap_or(0);
+    kneeling.q[humanoid.dof_start(knee)] = (-60f64).to_radians();
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &kneeling), None, "a bent leg");
+    let mut bent_elbows = arms(90.0, -90.0);
+    for e in ["l_elbow", "r_elbow"] {
+        let j = humanoid.joint_index(e).unwrap_or(0);
+        bent_elbows.q[humanoid.dof_start(j)] = 70f64.to_radians();
+    }
+    assert_eq!(neutral::find_calibration_frame(&humanoid, &bent_elbows), None, "a dancer's rounded arms");
+}
+
+#[test]
+fn neutral_and_locks_survive_a_ron_round_trip() {
+    let mut rig = dcc_rig();
+    neutral::apply_import_policy(&mut rig, &[]);
+    let text = file::skeleton_to_ron(&rig);
+    let back = file::parse_skeleton_ron(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    assert_eq!(back.neutral_origin, NeutralOrigin::File);
+    for (a, b) in rig.neutral().iter().zip(back.neutral()) {
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+    assert_eq!(rig.locked_joints(), back.locked_joints());
+    assert!(!back.locked_joints().is_empty());
+    let (lo, hi) = rig.limits();
+    let (lo2, hi2) = back.limits();
+    for k in 0..lo.len() {
+        assert!((lo[k] - lo2[k]).abs() < 1e-9 && (hi[k] - hi2[k]).abs() < 1e-9 || lo[k] == lo2[k]);
+    }
+    // A neutral with the wrong count is refused, naming the joint.
+    let bad = "Skeleton(joints: [(name: \"p\", dofs: [Rx(), Ry()], neutral: [1.0])])";
+    let e = file::parse_skeleton_ron(bad).map(|_| ()).unwrap_err();
+    assert!(e.contains("'p'") && e.contains("neutral"), "{e}");
+}
+
+/// Runs `recipe` (from scripts/) on virtual sensors of `clip` for `frames` frames; returns the
+/// solved postures (on the clip's skeleton with H-Anim aliases).
+fn solve_clip(clip: &primo::recordings::MotionClip, recipe: &str, sensors: &str, frames: usize) -> Vec<Posture> {
+    let mut skeleton = clip.skeleton.clone();
+    apply_builtin_aliases(&mut skeleton);
+    let n = frames.min(clip.postures.len());
+    let truth = primo::recordings::MotionClip {
+        skeleton: skeleton.clone(),
+        postures: clip.postures[..n].to_vec(),
+        rate_hz: clip.rate_hz,
+    };
+    let specs = parse_sensor_spec(sensors, &skeleton).unwrap_or_else(|e| panic!("{e}"));
+    let up = primo::recordings::bvh::guess_up_axis(&skeleton, &truth.postures[0]);
+    let rec = eval::virtual_sensors(&truth, &specs, up);
+    let project = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dirs = vec![project.join("scripts")];
+    let recipe =
+        Recipe::load(&project.join("scripts").join(recipe), &skeleton, &dirs).unwrap_or_else(|e| panic!("{e}"));
+    let options = SessionOptions { mode: Mode::Offline { iterations: 20 }, up, ..SessionOptions::default() };
+    let mut session = Session::new(skeleton, recipe, options).unwrap_or_else(|e| panic!("{e}"));
+    let names: Arc<[String]> = rec.sensor_names.clone().into();
+    let mut out = Vec::new();
+    for f in 0..rec.frame_count() {
+        let frame = SensorFrame {
+            index: f as u64,
+            time_s: rec.time_s(f),
+            names: names.clone(),
+            samples: rec.frame(f).to_vec(),
+        };
+        session.process(&frame).unwrap_or_else(|e| panic!("frame {f}: {e}"));
+        out.push(session.posture.clone());
+    }
+    out
+}
+
+/// Every knee and elbow degree of freedom that has limits, by H-Anim name.
+fn hinge_dofs(skeleton: &Skeleton) -> Vec<(String, usize)> {
+    let mut named = skeleton.clone();
+    apply_builtin_aliases(&mut named);
+    let mut out = Vec::new();
+    for name in ["l_knee", "r_knee", "l_elbow", "r_elbow"] {
+        if let Some(j) = named.joint_index(name) {
+            for i in named.dof_range(j).filter(|&i| named.dof(i).limits.is_some()) {
+                out.push((name.to_string(), i));
+            }
+        }
+    }
+    out
+}
+
+const SIX: &str = "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle";
+const THREE: &str = "head=skullbase,lhand=l_wrist,rhand=r_wrist";
+
+/// On the game rig: the pelvis duplicate and the face, twist and finger bones are locked, the body
+/// is not; knees and elbows get mapped limits whose sign is right, which the real capture shows: its
+/// knees and elbows stay inside them on every frame (within 5 degrees); and solving six_point and
+/// vr_three_point never takes a knee or an elbow past a limit.
+#[test]
+fn the_game_rig_gets_locks_and_limits_that_fit_its_motion() {
+    let Some(path) = shared("bvh/cmu_02_01_walk_ccrig.bvh") else { return };
+    let clip = read_bvh(&path, 0.01).unwrap_or_else(|e| panic!("{e}"));
+    let s = &clip.skeleton;
+    for locked in ["CC_Base_Pelvis", "CC_Base_JawRoot", "CC_Base_L_Eye", "CC_Base_L_ForearmTwist01", "CC_Base_R_Index2"]
+    {
+        assert!(s.is_locked(s.joint_index(locked).unwrap_or(0)), "{locked} should be locked");
+    }
+    for free in ["CC_Base_Hip", "CC_Base_L_Thigh", "CC_Base_L_Calf", "CC_Base_NeckTwist01", "CC_Base_R_Hand"] {
+        assert!(!s.is_locked(s.joint_index(free).unwrap_or(0)), "{free} should be free");
+    }
+    // Standing: in the neutral pose the ankles are about a leg's length below the hips.
+    let fk = positions(s, &s.neutral());
+    let up = s.up.vector();
+    for side in ["L", "R"] {
+        let drop = (at(s, &fk, &format!("CC_Base_{side}_Thigh")) - at(s, &fk, &format!("CC_Base_{side}_Foot"))).dot(up);
+        assert!(drop > 0.9, "{side} leg: ankle {drop} m below the hip in the neutral pose");
+    }
+    let hinges = hinge_dofs(s);
+    assert!(hinges.len() >= 4, "knee and elbow flexion limits: {hinges:?}");
+    let slack = 5f64.to_radians();
+    for (name, i) in &hinges {
+        let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
+        for (f, p) in clip.postures.iter().enumerate() {
+            assert!(
+                p.q[*i] >= lo - slack && p.q[*i] <= hi + slack,
+                "truth {name} dof {i} frame {f}: {} not in [{lo}, {hi}]",
+                p.q[*i]
+            );
+        }
+    }
+    for (recipe, sensors) in [("six_point.rhai", SIX), ("vr_three_point.rhai", THREE)] {
+        for (f, p) in solve_clip(&clip, recipe, sensors, 40).iter().enumerate() {
+            for (name, i) in &hinges {
+                let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
+                assert!(p.q[*i] >= lo - 1e-9 && p.q[*i] <= hi + 1e-9, "{recipe}: {name} past its limit on frame {f}");
+            }
+        }
+    }
+}
+
+/// The same on the CMU skeleton, whose zero pose is a T-pose with its frames along the world.
+#[test]
+fn the_cmu_skeleton_gets_limits_that_fit_its_motion() {
+    let Some(path) = shared("bvh/cmu_01_01.bvh") else { return };
+    let clip = read_bvh(&path, 0.0254 / 0.45).unwrap_or_else(|e| panic!("{e}"));
+    let s = &clip.skeleton;
+    let hinges = hinge_dofs(s);
+    assert!(hinges.len() >= 4, "{hinges:?}");
+    let slack = 5f64.to_radians();
+    for (name, i) in &hinges {
+        let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
+        let outside = clip.postures.iter().filter(|p| p.q[*i] < lo - slack || p.q[*i] > hi + slack).count();
+        assert_eq!(outside, 0, "truth {name} dof {i} outside [{lo}, {hi}] on {outside} frames");
+    }
+    for (recipe, sensors) in [("six_point.rhai", SIX), ("vr_three_point.rhai", THREE)] {
+        for (f, p) in solve_clip(&clip, recipe, sensors, 40).iter().enumerate() {
+            for (name, i) in &hinges {
+                let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
+                assert!(p.q[*i] >= lo - 1e-9 && p.q[*i] <= hi + 1e-9, "{recipe}: {name} past its limit on frame {f}");
+            }
+        }
+    }
+}
+
+/// `lock(joint)` freezes a joint at its neutral value, `unlock(joint)` frees a default lock.
+#[test]
+fn recipes_lock_and_unlock_joints() {
+    let mut rig = dcc_rig();
+    neutral::apply_import_policy(&mut rig, &[]);
+    let twist = rig.joint_index("l_forearm_twist").unwrap_or(0);
+    let elbow = rig.joint_index("l_elbow").unwrap_or(0);
+    // Reach the left wrist to a point that needs the elbow bent; the twist bone is a child of the elbow.
+    let fk = positions(&rig, &rig.neutral());
+    let goal = at(&rig, &fk, "l_shoulder") + DVec3::new(0.0, -0.2, 0.3);
+    let run = |text: &str| -> Posture {
+        let recipe = Recipe::load_str(text, Language::Rhai, Path::new("locks.rhai"), &rig, &[])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut session = Session::new(
+            rig.clone(),
+            recipe,
+            SessionOptions { up: primo::skeleton::UpAxis::Y, ..SessionOptions::default() },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let frame = SensorFrame { index: 0, time_s: 0.0, names: Arc::from(Vec::<String>::new()), samples: Vec::new() };
+        session.process(&frame).unwrap_or_else(|e| panic!("{e}"));
+        session.posture.clone()
+    };
+    let g = format!("vec3({}, {}, {})", goal.x, goal.y, goal.z);
+    let reach =
+        format!("position(\"l_wrist\", #{{ priority: 1, goal: {g}, recruit: 2 }}); posture(\"neutral\", 0.05);");
+    let free = run(&reach);
+    let moved =
+        |p: &Posture, j: usize| rig.dof_range(j).map(|i| (p.q[i] - rig.dof(i).neutral).abs()).fold(0.0, f64::max);
+    assert!(moved(&free, elbow) > 0.1, "the elbow bends to reach");
+    assert_eq!(moved(&free, twist), 0.0, "a locked helper stays at its neutral value");
+    let locked = run(&format!("lock(\"l_elbow\"); {reach}"));
+    assert_eq!(moved(&locked, elbow), 0.0, "lock(l_elbow) freezes the elbow");
+    let unlocked = run(&format!("unlock(\"l_forearm_twist\"); lock(\"l_elbow\"); {reach}"));
+    assert_eq!(moved(&unlocked, elbow), 0.0);
+    let e = Recipe::load_str("lock(\"l_elbw\");", Language::Rhai, Path::new("bad.rhai"), &rig, &[])
+        .map(|_| ())
+        .unwrap_err();
+    assert!(e.to_string().contains("l_elbw"), "{e}");
+}
