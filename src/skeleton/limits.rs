@@ -20,7 +20,11 @@
 //!   this way bends its shank backwards for the humanoid's flexion values and cannot hyperextend past
 //!   the neutral (straight) leg;
 //! - an axis that matches none (an oblique channel, or one the humanoid's joint does not have, such
-//!   as a knee's second and third channels) is left unlimited, and the note says so.
+//!   as a knee's second and third channels) is left unlimited, and the note says so;
+//! - so is the axial rotation of a limb joint (forearm pronation, hip and shoulder rotation about the
+//!   bone): where its zero lies is a matter of rig convention (the CMU skeleton's forearms turn past
+//!   the humanoid's 80 degrees of pronation in ordinary motion, and game rigs carry part of it in
+//!   twist bones), so a range placed around the neutral value would cut real motion.
 //!
 //! Mapped joints: the hips, knees, shoulders, elbows, the spine (`vl5`, `vt10`), the neck (`vc7`)
 //! and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
@@ -48,6 +52,9 @@ pub const MAPPED_JOINTS: &[&str] = &[
     "l_elbow",
     "r_elbow",
 ];
+
+/// The mapped joints of the spine; the others are limb joints.
+const SPINE: &[&str] = &["vl5", "vt10", "vc7", "skullbase"];
 
 /// |cos| between two axes above which they are taken for the same axis (about 25 degrees).
 const SAME_AXIS_COS: f64 = 0.9;
@@ -90,6 +97,10 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
         }
         let mut parts = Vec::new();
         let mut taken = vec![false; reference.joint(h).dofs.len()];
+        // The humanoid's limbs hang along its up axis: a limb joint's rotation about it is the axial
+        // rotation (pronation, hip and shoulder rotation).
+        let limb = !SPINE.contains(name);
+        let axial = |world_axis: DVec3| world_axis.dot(ref_axes.2).abs() >= SAME_AXIS_COS;
         for i in skeleton.dof_range(j) {
             if skeleton.dof(i).kind != DofKind::Rotation {
                 continue;
@@ -103,6 +114,14 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
                 .max_by(|a, b| a.2.abs().total_cmp(&b.2.abs()));
             let channel = i - skeleton.dof_start(j) + 1;
             match best {
+                Some((k, _, cos))
+                    if cos.abs() >= SAME_AXIS_COS
+                        && limb
+                        && axial(ref_fk.dof_axis_world[reference.dof_start(h) + k]) =>
+                {
+                    taken[k] = true;
+                    parts.push(format!("dof {channel}: axial rotation of the limb, unlimited"));
+                }
                 Some((k, r, cos)) if cos.abs() >= SAME_AXIS_COS => {
                     let Some((lo, hi)) = reference.dof(r).limits else {
                         parts.push(format!("dof {channel}: the humanoid's axis has no limits"));
