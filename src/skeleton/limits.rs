@@ -26,8 +26,8 @@
 //!   the humanoid's 80 degrees of pronation in ordinary motion, and game rigs carry part of it in
 //!   twist bones), so a range placed around the neutral value would cut real motion.
 //!
-//! Mapped joints: the hips, knees, shoulders, elbows, the spine (`vl5`, `vt10`), the neck (`vc7`)
-//! and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
+//! Mapped joints: the hips, knees, clavicles (`l_sternoclavicular`), shoulders, elbows, the spine
+//! (`vl5`, `vt10`), the neck (`vc7`) and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
 
 use super::{file::parse_skeleton_ron, neutral::body_axes, DofKind, LimitSource, Skeleton};
 use crate::kinematics::{forward_kinematics, FkBuffer};
@@ -47,6 +47,8 @@ pub const MAPPED_JOINTS: &[&str] = &[
     "r_hip",
     "l_knee",
     "r_knee",
+    "l_sternoclavicular",
+    "r_sternoclavicular",
     "l_shoulder",
     "r_shoulder",
     "l_elbow",
