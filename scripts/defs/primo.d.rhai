@@ -70,11 +70,11 @@ fn look_at(effector: String, local_axis: Vec3) -> Handle;
 /// - opts: options: name, priority, weight, recruit, tolerance, offset, goal, ramp, max_step, active
 fn look_at(effector: String, local_axis: Vec3, opts: Map) -> Handle;
 
-/// An axis of the effector's frame (opts.axis; default: the one that points up in the zero pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
+/// An axis of the effector's frame (opts.axis; default: the one that points up in the neutral pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
 /// - effector: joint name or alias (case-insensitive)
 fn upright(effector: String) -> Handle;
 
-/// An axis of the effector's frame (opts.axis; default: the one that points up in the zero pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
+/// An axis of the effector's frame (opts.axis; default: the one that points up in the neutral pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
 /// - effector: joint name or alias (case-insensitive)
 /// - opts: options: name, priority, weight, recruit, tolerance, ramp, max_step, active, axis
 fn upright(effector: String, opts: Map) -> Handle;

@@ -61,7 +61,7 @@
 ---@field active? boolean start switched on (default true)
 ---@field margin? number center_of_mass support: inset of the support polygon, metres (default 0.02)
 ---@field horizontal? boolean center_of_mass point: only the horizontal part (default false)
----@field axis? primo.Vec3 upright: the axis of the effector's frame kept vertical (default: the one up in the zero pose)
+---@field axis? primo.Vec3 upright: the axis of the effector's frame kept vertical (default: the one up in the neutral pose)
 
 ---Options of primo.solver.
 ---@class primo.SolverOptions
@@ -137,7 +137,7 @@ function primo.center_of_mass(target, opts) end
 ---@return primo.Handle
 function primo.look_at(effector, local_axis, opts) end
 
---- An axis of the effector's frame (opts.axis; default: the one that points up in the zero pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
+--- An axis of the effector's frame (opts.axis; default: the one that points up in the neutral pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.
 ---@param effector string joint name or alias (case-insensitive)
 ---@param opts? primo.Options options: name, priority, weight, recruit, tolerance, ramp, max_step, active, axis
 ---@return primo.Handle

@@ -272,7 +272,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
             opt("opts", Ty::Opts, "options: name, priority, weight, recruit, tolerance, ramp, max_step, active, axis"),
         ],
         ret: Ty::Handle,
-        doc: "An axis of the effector's frame (opts.axis; default: the one that points up in the zero pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.",
+        doc: "An axis of the effector's frame (opts.axis; default: the one that points up in the neutral pose) along the world up; the heading is free (2 rows). Takes no goal: for setups with no sensor on the torso.",
         call: |h, a| h.upright(a),
     },
     ApiFn {
@@ -646,7 +646,7 @@ pub static OPTION_KEYS: &[(&str, &str, &str)] = &[
     (
         "axis",
         "primo.Vec3",
-        "upright: the axis of the effector's frame kept vertical (default: the one up in the zero pose)",
+        "upright: the axis of the effector's frame kept vertical (default: the one up in the neutral pose)",
     ),
 ];
 

@@ -893,7 +893,7 @@ impl Host {
     }
 
     /// `upright(joint [, opts])`: the axis `opts.axis` of the joint's frame (default: the one that
-    /// points up in the zero pose) along the world up, heading free.
+    /// points up in the neutral pose) along the world up, heading free.
     pub fn upright(&mut self, a: &Args) -> HostResult {
         let j = self.joint(a.func, a.str(0)?)?;
         let local_axis = crate::tasks::upright::default_local_axis(&self.skeleton, j);

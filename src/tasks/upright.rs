@@ -24,12 +24,13 @@ use glam::DVec3;
 /// Below this `|u x up|` the axis counts as exactly up (or exactly down), where `n` is undefined.
 const ALIGNED: f64 = 1e-12;
 
-/// The axis of `joint`'s frame that points along the skeleton's up in its zero pose (every dof at
-/// zero, moved inside its limits): the default axis of an upright constraint, the one a standing
-/// subject keeps vertical.
+/// The axis of `joint`'s frame that points along the skeleton's up in its neutral standing pose: the
+/// default axis of an upright constraint, the one a standing subject keeps vertical. The neutral
+/// pose, not the zero pose, because on rigs exported from animation tools the zero pose may have the
+/// limbs, or the whole body, pointing elsewhere (see `skeleton::neutral`).
 pub fn default_local_axis(skeleton: &Skeleton, joint: usize) -> DVec3 {
     let mut fk = FkBuffer::new(skeleton);
-    forward_kinematics(skeleton, &Posture::rest(skeleton), &mut fk);
+    forward_kinematics(skeleton, &Posture::neutral(skeleton), &mut fk);
     (fk.joint_rotation(joint).transpose() * skeleton.up.vector()).normalize()
 }
 
