@@ -19,17 +19,24 @@ use std::time::Instant;
 /// Factor by which the (squared) error of a level just above its tolerance may grow in one accepted
 /// step.
 const UNMET_LEVEL_SLACK: f64 = 1.25;
-/// The slack applies during the first iterations of a frame only, at most this many and at most
-/// the first half of the iteration cap; after them a frame converges strictly, level by level (an
-/// unreachable lower goal must not keep a higher level from settling), so the posture a capped
-/// frame returns is never lexicographically worse than the one it accepted last. The loop and the
-/// final guard use the same window ([`slack_window`]).
+/// The slack applies to the steps a frame takes before this many iterations (and before its cap);
+/// after them a frame converges strictly, level by level (an unreachable lower goal must not keep a
+/// higher level from settling). With the default cap of 20 that is every step of an offline frame:
+/// both stricter windows tried, half the cap, and a strict final guard at the cap, left six_point's
+/// feet 3 to 7 mm off their trackers on imported skeletons with mapped limits (cmu_01_01 at scale
+/// 1.00, the walk at 0.95), where the slack lets the corrections through. The 1-iteration mode's
+/// final guard is strict ([`final_guard_slack`]).
 const SLACK_ITERATIONS: usize = 20;
 
-/// Whether the step that made `iterations` steps so far may use the slack: one window for the loop's
-/// checks and the final guard, strict for the second half of the cap (and for a 1-iteration frame).
+/// Whether the step that made `iterations` steps so far may use the slack in the loop's checks.
 fn slack_window(iterations: usize, max_iterations: usize) -> bool {
-    iterations < SLACK_ITERATIONS.min(max_iterations / 2)
+    iterations < SLACK_ITERATIONS.min(max_iterations)
+}
+
+/// The final guard's rule: the slack of the last step of a multi-iteration frame within the window,
+/// strict in the 1-iteration real-time mode (where the loop never checked the step).
+fn final_guard_slack(iterations: usize, max_iterations: usize) -> bool {
+    max_iterations > 1 && iterations <= SLACK_ITERATIONS.min(max_iterations)
 }
 
 /// Which algorithm solves the stack.
@@ -484,7 +491,7 @@ impl Solver {
         // 1-iteration real-time mode too: a level met at the start of a frame stays met.
         if !verified && have_previous {
             self.linearize_all(skeleton, tasks, posture, params, false);
-            if self.first_worse_level(slack_window(iterations, params.max_iterations)).is_some() {
+            if self.first_worse_level(final_guard_slack(iterations, params.max_iterations)).is_some() {
                 posture.q.copy_from_slice(&self.q_previous);
                 self.fk_current = false;
             }
