@@ -173,6 +173,11 @@ pub fn level1_mm(m: &Metrics) -> (f64, f64) {
         .map_or((f64::NAN, f64::NAN), |l| (l.residual_max * 1e3, l.residual_mean * 1e3))
 }
 
+/// One line of [`TABLE_HEADER`]'s table.
+fn table_row(r: &SuiteRow) -> String {
+    format!("| {} | {} | {:.2} | {} | {} |", r.recipe, r.clip, r.scale, r.metrics.solver, metric_cells(&r.metrics))
+}
+
 /// One table row's figures, from MPJPE to fps (the columns of [`TABLE_HEADER`] after the first four).
 fn metric_cells(m: &Metrics) -> String {
     let (worst, mean) = level1_mm(m);
@@ -229,15 +234,7 @@ pub fn markdown(rows: &[SuiteRow], frames: Option<usize>, seconds: f64) -> Strin
     }
     let _ = writeln!(s, "\n{TABLE_HEADER}");
     for r in rows.iter().filter(|r| r.subject.is_none()) {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {:.2} | {} | {} |",
-            r.recipe,
-            r.clip,
-            r.scale,
-            r.metrics.solver,
-            metric_cells(&r.metrics)
-        );
+        let _ = writeln!(s, "{}", table_row(r));
     }
     let _ = writeln!(
         s,
@@ -298,15 +295,7 @@ fn write_corpus(s: &mut String, corpus: &[&SuiteRow]) {
     }
     let _ = writeln!(s, "\nEvery corpus clip:\n\n{TABLE_HEADER}");
     for r in corpus {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {:.2} | {} | {} |",
-            r.recipe,
-            r.clip,
-            r.scale,
-            r.metrics.solver,
-            metric_cells(&r.metrics)
-        );
+        let _ = writeln!(s, "{}", table_row(r));
     }
     let _ = writeln!(s);
 }
