@@ -23,6 +23,7 @@ pub mod frame;
 pub mod kinematics;
 pub mod plot;
 pub mod posture;
+pub mod prior;
 pub mod recordings;
 pub mod script;
 pub mod session;

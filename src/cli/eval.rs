@@ -53,6 +53,9 @@ pub struct EvalArgs {
     /// a row with the other choice (unfiltered, or the default lowpass). See docs/filters.md.
     #[arg(long, value_name = "KIND")]
     pub filter: Option<String>,
+    /// A pose prior (primo prior build) for the recipe's prior(...) call.
+    #[arg(long)]
+    pub prior: Option<PathBuf>,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
@@ -69,6 +72,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         baseline: args.baseline,
         skeleton_scale: args.skeleton_scale,
         filter: super::run::filter_arg(args.filter.as_deref())?,
+        prior: super::run::prior_arg(args.prior.as_deref())?,
     };
     let dirs = vec![super::project_dir().join("scripts")];
     let result = evaluate(&clip, &args.recipe, &dirs, &options)?;
@@ -131,6 +135,9 @@ pub fn table(r: &EvalResult) -> String {
         None => {
             let _ = writeln!(s, "sensor filter: {}", r.filter);
         }
+    }
+    if let Some(us) = r.prioritized.prior_query_us {
+        let _ = writeln!(s, "pose prior: {us:.1} us per frame to query (features and model)");
     }
     for m in runs(r) {
         let levels: Vec<String> = m

@@ -12,6 +12,7 @@ mod emulate;
 mod eval;
 mod inspect;
 mod plot;
+mod prior;
 mod repair;
 mod run;
 mod sample;
@@ -54,6 +55,8 @@ pub enum Command {
     View(view::ViewArgs),
     /// Close JSON reports left unfinished by a killed run (in place).
     Repair(repair::RepairArgs),
+    /// Pose priors learned from motion clips: `primo prior build`.
+    Prior(prior::PriorArgs),
 }
 
 /// Parses the command line, runs the command and returns the exit status.
@@ -80,6 +83,7 @@ pub fn main() -> i32 {
         Command::Sample(args) => sample::run(args),
         Command::View(args) => view::run(args),
         Command::Repair(args) => repair::run(args),
+        Command::Prior(args) => prior::run(args),
     };
     match result {
         Ok(()) => 0,

@@ -64,6 +64,9 @@ pub struct RunArgs {
     /// (zero-phase, offline runs) or one_euro[:mincutoff=HZ,beta=B,dcutoff=HZ] (see docs/filters.md).
     #[arg(long, value_name = "KIND")]
     pub filter: Option<String>,
+    /// A pose prior (primo prior build) for the recipe's prior(...) call (see docs/prior.md).
+    #[arg(long)]
+    pub prior: Option<PathBuf>,
     /// Write the solved motion as BVH.
     #[arg(long)]
     pub bvh: Option<PathBuf>,
@@ -391,6 +394,9 @@ fn run_recording(
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(prior) = prior_arg(args.prior.as_deref())? {
+        session.set_prior(prior)?;
+    }
     if matches!(mode, Mode::Offline { .. }) {
         // The zero-phase low-pass needs the whole recording, so it runs here, before the first frame.
         let filtered = session.filter_config().apply_offline(&mut recording);
@@ -571,6 +577,9 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(prior) = prior_arg(args.prior.as_deref())? {
+        session.set_prior(prior)?;
+    }
     // A live stream has no declared rate; 100 Hz sets the BVH frame time and the flush interval.
     add_file_sinks(
         &mut session,
@@ -814,4 +823,9 @@ mod tests {
         assert_eq!(h.since(&earlier).count(), 1);
         assert_eq!(h.since(&earlier).percentile(0.99), 11.0);
     }
+}
+
+/// Reads `--prior FILE`.
+pub fn prior_arg(path: Option<&Path>) -> anyhow::Result<Option<std::sync::Arc<crate::prior::PriorData>>> {
+    path.map(|p| Ok(std::sync::Arc::new(crate::prior::PriorData::load(p)?))).transpose()
 }

@@ -50,6 +50,8 @@ pub struct EvalOptions {
     pub skeleton_scale: f64,
     /// Sensor filters replacing the recipe's `filter(...)` rules (`--filter`); `None` keeps them.
     pub filter: Option<FilterConfig>,
+    /// The pose prior offered to the recipe's `prior(...)` call (`--prior`).
+    pub prior: Option<Arc<crate::prior::PriorData>>,
 }
 
 impl Default for EvalOptions {
@@ -63,6 +65,7 @@ impl Default for EvalOptions {
             baseline: false,
             skeleton_scale: 1.0,
             filter: None,
+            prior: None,
         }
     }
 }
@@ -131,6 +134,8 @@ pub struct Metrics {
     pub fps: f64,
     /// Recipe errors seen during the run (the session never stops on them).
     pub recipe_errors: usize,
+    /// With a prior: the mean time of its per-frame query (features and model), microseconds.
+    pub prior_query_us: Option<f64>,
 }
 
 /// The result of [`evaluate`].
@@ -187,7 +192,7 @@ pub fn evaluate(
         crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(|e| anyhow::anyhow!("{e}"))?
     };
     let run = |mode: SolverMode, filter: Option<&FilterConfig>| -> anyhow::Result<(Metrics, FilterConfig)> {
-        let (postures, levels, fps, errors, used) =
+        let (postures, levels, fps, errors, used, prior_us) =
             solve(&solve_skeleton, recipe, search_dirs, &rec, up, mode, options, filter)?;
         let (pos, rot) = world_joints(&solve_skeleton, &postures);
         let mut m = compare(&truth.skeleton, &pos, &rot, &truth_pos, &truth_rot, rate, up);
@@ -195,6 +200,7 @@ pub fn evaluate(
         m.levels = levels;
         m.fps = fps;
         m.recipe_errors = errors;
+        m.prior_query_us = prior_us;
         Ok((m, used))
     };
     let (prioritized, used) = run(SolverMode::Prioritized, options.filter.as_ref())?;
@@ -328,7 +334,8 @@ pub fn add_noise(rec: &mut Recording, sigma_m: f64, seed: u64) {
     }
 }
 
-type Solved = (Vec<Posture>, Vec<LevelShare>, f64, usize, FilterConfig);
+/// Postures, level shares, frames per second, recipe errors, filters used, prior query time (us).
+type Solved = (Vec<Posture>, Vec<LevelShare>, f64, usize, FilterConfig, Option<f64>);
 
 /// Runs a session on the recording; returns the solved postures, the level shares, frames per second,
 /// the number of recipe errors and the sensor filters used (`filter` replaces the recipe's; the
@@ -358,6 +365,9 @@ fn solve(
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(prior) = &options.prior {
+        session.set_prior(prior.clone())?;
+    }
     let used = session.filter_config().clone();
     let filtered;
     let rec = if used.has_lowpass() {
@@ -407,7 +417,8 @@ fn solve(
             residual_mean: sum / frames as f64,
         })
         .collect();
-    Ok((postures, levels, fps, session.errors.len(), used))
+    let prior_us = session.prior().filter(|p| p.queries > 0).map(|p| p.query_us / p.queries as f64);
+    Ok((postures, levels, fps, session.errors.len(), used, prior_us))
 }
 
 /// World positions and orientations of every joint on every frame: `[frame][joint]`.
@@ -469,6 +480,7 @@ pub fn compare(
         levels: Vec::new(),
         fps: 0.0,
         recipe_errors: 0,
+        prior_query_us: None,
     }
 }
 

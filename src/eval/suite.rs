@@ -145,24 +145,138 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
             }
         }
     }
+    let mut corpus = Vec::new();
     for path in corpus_clips(data) {
         let motion = crate::recordings::bvh::read_bvh(&path, CORPUS_UNITS_M)
             .with_context(|| format!("reading the corpus clip {}", path.display()))?;
+        corpus.push((path, motion));
+    }
+    let priors = LosoPriors::new(&corpus);
+    for (path, motion) in &corpus {
         let clip = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let subject = corpus_subject(path);
         for recipe in scored() {
-            let options = EvalOptions { sensors: recipe.sensors.into(), frames, ..EvalOptions::default() };
-            let r = evaluate(&motion, &project.join(recipe.file), &dirs, &options)
-                .with_context(|| format!("{} on {}", recipe.file, path.display()))?;
-            rows.push(SuiteRow {
-                recipe: recipe.file.trim_start_matches("scripts/").into(),
-                clip: clip.clone(),
-                scale: 1.0,
-                metrics: r.prioritized,
-                subject: corpus_subject(&path),
-            });
+            let with_prior = subject.as_deref().and_then(|s| priors.without(s, &motion.skeleton));
+            for prior in std::iter::once(None).chain(with_prior.map(Some)) {
+                let labelled = prior.is_some();
+                let options = EvalOptions { sensors: recipe.sensors.into(), frames, prior, ..EvalOptions::default() };
+                let r = evaluate(motion, &project.join(recipe.file), &dirs, &options)
+                    .with_context(|| format!("{} on {}", recipe.file, path.display()))?;
+                let mut metrics = r.prioritized;
+                if labelled {
+                    metrics.solver = PRIOR_SOLVER.into();
+                }
+                rows.push(SuiteRow {
+                    recipe: recipe.file.trim_start_matches("scripts/").into(),
+                    clip: clip.clone(),
+                    scale: 1.0,
+                    metrics,
+                    subject: subject.clone(),
+                });
+            }
         }
     }
     Ok(rows)
+}
+
+/// The solver label of the rows solved with a leave-one-subject-out prior.
+pub const PRIOR_SOLVER: &str = "prior (LOSO)";
+
+/// Leave-one-subject-out priors over the corpus: for each subject, a prior of every corpus clip of the
+/// other subjects (k-NN, the default of `prior(...)`), so that no clip is scored by a prior that
+/// learned from its performer.
+pub struct LosoPriors {
+    full: Option<crate::prior::PriorData>,
+    cache: std::sync::Mutex<Vec<(String, std::sync::Arc<crate::prior::PriorData>)>>,
+}
+
+impl LosoPriors {
+    /// From every corpus clip, on the first clip's skeleton (clips of the same rig with other root
+    /// bones are moved over by joint name, [`crate::prior::build::transfer`]; others are left out).
+    pub fn new(corpus: &[(PathBuf, crate::recordings::MotionClip)]) -> Self {
+        let full = corpus.first().map(|(_, first)| {
+            let sig = crate::prior::file::SkeletonSignature::of(&first.skeleton);
+            let clips = corpus
+                .iter()
+                .filter_map(|(p, m)| {
+                    let (postures, source) = match sig.check(&m.skeleton) {
+                        Ok(()) => (m.postures.clone(), "own skeleton".to_string()),
+                        Err(_) => crate::prior::build::transfer(&m.skeleton, &m.postures, &first.skeleton).ok()?,
+                    };
+                    let info = crate::prior::file::ClipInfo {
+                        name: p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+                        subject: corpus_subject(p),
+                        frames: postures.len(),
+                        rate_hz: m.rate_hz,
+                        source,
+                    };
+                    Some((info, postures))
+                })
+                .collect();
+            crate::prior::PriorData::from_clips(&first.skeleton, clips, "the corpus, leave-one-subject-out")
+        });
+        LosoPriors { full, cache: std::sync::Mutex::new(Vec::new()) }
+    }
+
+    /// The prior without `subject`, on `skeleton` (moved over by joint name when the clip's rig has
+    /// other root bones); `None` when it cannot be.
+    pub fn without(
+        &self,
+        subject: &str,
+        skeleton: &crate::skeleton::Skeleton,
+    ) -> Option<std::sync::Arc<crate::prior::PriorData>> {
+        let full = self.full.as_ref()?;
+        let sig = crate::prior::file::SkeletonSignature::of(skeleton);
+        let mut cache = self.cache.lock().ok()?;
+        if let Some((_, p)) = cache.iter().find(|(s, p)| s == subject && p.header.skeleton.joints == sig.joints) {
+            return Some(p.clone());
+        }
+        let held_out = full.without_subject(subject);
+        let p = match full.header.skeleton.check(skeleton) {
+            Ok(()) => held_out,
+            Err(_) => crate::prior::runtime::moved_onto(&held_out, skeleton).ok()?,
+        };
+        let p = std::sync::Arc::new(p);
+        cache.push((subject.to_string(), p.clone()));
+        Some(p)
+    }
+
+    /// Which clips trained the prior that scores `subject`'s clips: (subject, clips) of the others.
+    pub fn training(&self, subject: &str) -> Vec<(String, usize)> {
+        let mut out: Vec<(String, usize)> = Vec::new();
+        for c in self.full.iter().flat_map(|f| &f.header.clips) {
+            let s = c.subject.clone().unwrap_or_else(|| "?".into());
+            if s == subject {
+                continue;
+            }
+            match out.iter_mut().find(|(x, _)| *x == s) {
+                Some(e) => e.1 += 1,
+                None => out.push((s, 1)),
+            }
+        }
+        out
+    }
+}
+
+/// MPJPE of the upper body and of the legs, centimetres: joints whose name has a thigh, leg, calf,
+/// knee, ankle, foot, toe, femur or tibia word (the CMU, CC, Mixamo and ASF names) count as legs,
+/// every other joint as upper body.
+pub fn body_part_cm(m: &Metrics) -> (f64, f64) {
+    let is_leg = |name: &str| {
+        let n = name.to_ascii_lowercase();
+        ["thigh", "leg", "calf", "knee", "foot", "toe", "ankle", "femur", "tibia"].iter().any(|k| n.contains(k))
+    };
+    let (mut up, mut nu, mut legs, mut nl) = (0.0, 0usize, 0.0, 0usize);
+    for j in &m.per_joint {
+        if is_leg(&j.name) {
+            legs += j.position_cm;
+            nl += 1;
+        } else {
+            up += j.position_cm;
+            nu += 1;
+        }
+    }
+    (up / nu.max(1) as f64, legs / nl.max(1) as f64)
 }
 
 /// The level-1 residual of a run: (worst, mean) in millimetres (or milliradians).
@@ -260,6 +374,9 @@ pub fn markdown(rows: &[SuiteRow], frames: Option<usize>, seconds: f64) -> Strin
     s
 }
 
+/// One subject's mean MPJPE over its clips: (subject, overall, upper body, legs), centimetres.
+type SubjectMeans = (String, f64, f64, f64);
+
 /// The corpus part of the document: a summary per recipe and subject, then every clip.
 fn write_corpus(s: &mut String, corpus: &[&SuiteRow]) {
     let _ = writeln!(
@@ -270,27 +387,69 @@ fn write_corpus(s: &mut String, corpus: &[&SuiteRow]) {
          clips, and the worst clip):\n",
         corpus.len() / RECIPES.iter().filter(|r| r.not_applicable.is_none()).count().max(1)
     );
-    let _ = writeln!(s, "| recipe | subject | clips | frames | MPJPE cm (mean) | MPJPE cm (worst clip) | rotation deg | jitter / truth | level 1 worst mm |");
-    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
-    let mut keys: Vec<(&str, &str)> =
-        corpus.iter().map(|r| (r.recipe.as_str(), r.subject.as_deref().unwrap_or(""))).collect();
+    let _ = writeln!(s, "| recipe | solver | subject | clips | frames | MPJPE cm (mean) | MPJPE cm (worst clip) | upper body cm | legs cm | rotation deg | jitter / truth | foot skating m/s | level 1 worst mm |");
+    let _ = writeln!(s, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let mut keys: Vec<(&str, &str, &str)> = corpus
+        .iter()
+        .map(|r| (r.recipe.as_str(), r.metrics.solver.as_str(), r.subject.as_deref().unwrap_or("")))
+        .collect();
     keys.sort();
     keys.dedup();
-    for (recipe, subject) in keys {
-        let group: Vec<&&SuiteRow> =
-            corpus.iter().filter(|r| r.recipe == recipe && r.subject.as_deref() == Some(subject)).collect();
+    // recipe, solver -> per-subject means (overall, upper, legs)
+    let mut loso: Vec<(String, String, Vec<SubjectMeans>)> = Vec::new();
+    for (recipe, solver, subject) in keys {
+        let group: Vec<&&SuiteRow> = corpus
+            .iter()
+            .filter(|r| r.recipe == recipe && r.metrics.solver == solver && r.subject.as_deref() == Some(subject))
+            .collect();
         let n = group.len() as f64;
         let frames: usize = group.iter().map(|r| r.metrics.frames).sum();
         let mean = |f: &dyn Fn(&Metrics) -> f64| group.iter().map(|r| f(&r.metrics)).sum::<f64>() / n;
         let worst_clip = group.iter().map(|r| r.metrics.mpjpe_cm).fold(0.0, f64::max);
         let level1_worst = group.iter().map(|r| level1_mm(&r.metrics).0).fold(0.0, f64::max);
+        let skating = group.iter().filter_map(|r| r.metrics.foot_skating_m_s).collect::<Vec<_>>();
+        let skating = if skating.is_empty() { f64::NAN } else { skating.iter().sum::<f64>() / skating.len() as f64 };
+        let (upper, legs) = (mean(&|m| body_part_cm(m).0), mean(&|m| body_part_cm(m).1));
+        let overall = mean(&|m| m.mpjpe_cm);
         let _ = writeln!(
             s,
-            "| {recipe} | {subject} | {} | {frames} | {:.2} | {worst_clip:.2} | {:.1} | {:.2} | {level1_worst:.2} |",
+            "| {recipe} | {solver} | {subject} | {} | {frames} | {overall:.2} | {worst_clip:.2} | {upper:.2} | {legs:.2} | {:.1} | {:.2} | {skating:.3} | {level1_worst:.2} |",
             group.len(),
-            mean(&|m| m.mpjpe_cm),
             mean(&|m| m.rotation_deg),
             mean(&|m| m.jitter_solved / m.jitter_truth.max(f64::MIN_POSITIVE)),
+        );
+        match loso.iter_mut().find(|(r, v, _)| r == recipe && v == solver) {
+            Some(e) => e.2.push((subject.to_string(), overall, upper, legs)),
+            None => loso.push((recipe.into(), solver.into(), vec![(subject.to_string(), overall, upper, legs)])),
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nMean over the subjects (each subject's mean over its clips, then the mean of those), and over \
+         subjects 02, 05 and 07 (walking, dance, everyday motion):\n"
+    );
+    let _ = writeln!(s, "| recipe | solver | subjects | MPJPE cm | upper body cm | legs cm | 02/05/07 MPJPE cm | 02/05/07 upper body cm | 02/05/07 legs cm |");
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (recipe, solver, subjects) in &loso {
+        let avg = |f: &dyn Fn(&SubjectMeans) -> f64, only: bool| {
+            let v: Vec<f64> =
+                subjects.iter().filter(|x| !only || ["02", "05", "07"].contains(&x.0.as_str())).map(f).collect();
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        let _ = writeln!(
+            s,
+            "| {recipe} | {solver} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            subjects.len(),
+            avg(&|x| x.1, false),
+            avg(&|x| x.2, false),
+            avg(&|x| x.3, false),
+            avg(&|x| x.1, true),
+            avg(&|x| x.2, true),
+            avg(&|x| x.3, true),
         );
     }
     let _ = writeln!(s, "\nEvery corpus clip:\n\n{TABLE_HEADER}");

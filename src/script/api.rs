@@ -26,6 +26,8 @@ pub enum Ty {
     CalibrateOpts,
     /// The options map of `filter`.
     FilterOpts,
+    /// The options map of `prior`.
+    PriorOpts,
     /// An array of joint names.
     Joints,
     /// A joint count or an array of joint names.
@@ -63,7 +65,7 @@ impl Ty {
             Ty::Handle => "Handle",
             Ty::Sensor => "Sensor",
             Ty::Frame => "Frame",
-            Ty::Opts | Ty::SolverOpts | Ty::CalibrateOpts | Ty::FilterOpts | Ty::Reference => "Map",
+            Ty::Opts | Ty::SolverOpts | Ty::CalibrateOpts | Ty::FilterOpts | Ty::PriorOpts | Ty::Reference => "Map",
             Ty::Joints | Ty::Values => "Array",
             Ty::Unit => "()",
             Ty::Recruit
@@ -92,6 +94,7 @@ impl Ty {
             Ty::SolverOpts => "primo.SolverOptions",
             Ty::CalibrateOpts => "primo.CalibrateOptions",
             Ty::FilterOpts => "primo.FilterOptions",
+            Ty::PriorOpts => "primo.PriorOptions",
             Ty::Joints => "string[]",
             Ty::Recruit => "integer|string[]",
             Ty::Values => "number[]",
@@ -434,6 +437,14 @@ pub static FUNCTIONS: &[ApiFn] = &[
         call: |h, a| h.solver_opts(a),
     },
     ApiFn {
+        name: "prior",
+        group: Group::Solver,
+        params: &[opt("options", Ty::PriorOpts, "priority, weight, model (\"knn\" or \"ridge\"), k, smoothing, contacts")],
+        ret: Ty::Unit,
+        doc: "Fills what no sensor decides from a pose prior learned from real motion (primo run/eval --prior FILE): planted feet held at level priority, the predicted posture as joint targets at priority + 1 (priority without contacts). Place it below every sensor constraint. Without --prior the recipe runs as if the call were absent (one warning). See docs/prior.md.",
+        call: |h, a| h.prior_opts(a),
+    },
+    ApiFn {
         name: "calibrate",
         group: Group::Solver,
         params: &[opt("options", Ty::CalibrateOpts, "recording, frames [first, last], scale, offsets, rounds")],
@@ -670,6 +681,17 @@ pub static FILTER_KEYS: &[(&str, &str, &str)] = &[
     ("beta", "number", "one_euro: cut-off increase per m/s (or rad/s) of speed, Hz (default 20)"),
     ("dcutoff", "number", "one_euro: cut-off of the speed estimate, Hz (default 1)"),
     ("cutoff", "number", "lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)"),
+];
+
+/// Keys of `prior(options)`: (key, Lua type, doc).
+pub static PRIOR_KEYS: &[(&str, &str, &str)] = &[
+    ("priority", "integer", "level of the planted feet; the predicted posture goes one below (default: one below the lowest constraint so far)"),
+    ("weight", "number", "weight of the predicted posture's constraints (default 1)"),
+    ("model", "\"knn\"|\"ridge\"", "k nearest neighbours (default) or ridge regression"),
+    ("k", "integer", "knn: neighbours blended (default 8)"),
+    ("lambda", "number", "ridge: regularisation relative to the features' variance (default 0.001)"),
+    ("smoothing", "number", "cut-off of the prediction's smoothing, Hz (default 4; 0: none)"),
+    ("contacts", "boolean", "hold the feet the prior finds planted at level priority (default false: see docs/prior.md)"),
 ];
 
 /// Keys of `solver(options)`: (key, Lua type, doc).

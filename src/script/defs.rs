@@ -158,6 +158,11 @@ pub fn lua_definitions() -> String {
         let _ = writeln!(out, "---@field {key}? {ty} {doc}");
     }
     out.push('\n');
+    out.push_str("---Options of primo.prior.\n---@class primo.PriorOptions\n");
+    for (key, ty, doc) in api::PRIOR_KEYS {
+        let _ = writeln!(out, "---@field {key}? {ty} {doc}");
+    }
+    out.push('\n');
     out.push_str("---Options of primo.calibrate.\n---@class primo.CalibrateOptions\n");
     for (key, ty, doc) in api::CALIBRATE_KEYS {
         let _ = writeln!(out, "---@field {key}? {ty} {doc}");

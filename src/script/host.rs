@@ -1028,6 +1028,63 @@ impl Host {
         Ok(Value::Unit)
     }
 
+    /// `prior([#{ priority, weight, model, k, lambda, smoothing, contacts }])`: what the session's
+    /// prior (if it has one) should do; the last call wins.
+    pub fn prior_opts(&mut self, a: &Args) -> HostResult {
+        use crate::prior::{ModelKind, PriorRequest};
+        let lowest = self
+            .shadow
+            .iter()
+            .filter(|(_, t)| !matches!(t.kind, crate::tasks::TaskKind::Posture { .. }))
+            .map(|(_, t)| t.priority)
+            .max()
+            .unwrap_or(0);
+        let mut r = PriorRequest { priority: (lowest + 1).min(MAX_PRIORITY as u32 - 1), ..PriorRequest::default() };
+        let (mut model, mut k, mut lambda) = ("knn".to_string(), 8usize, 1e-3f64);
+        {
+            for (key, v) in a.map(0)? {
+                let bad = |expected: &str| a.err(format!("option {key} must be {expected}, got {}", v.describe()));
+                match key.as_str() {
+                    "priority" => {
+                        r.priority = priority("prior", v)?;
+                        if i64::from(r.priority) >= MAX_PRIORITY {
+                            return Err(bad(&format!("below {MAX_PRIORITY} (the posture goes one level lower)")));
+                        }
+                    }
+                    "weight" => r.weight = weight("prior", v)?,
+                    "model" => match v {
+                        Value::Str(m) if m == "knn" || m == "ridge" => model = m.clone(),
+                        _ => return Err(bad("\"knn\" or \"ridge\"")),
+                    },
+                    "k" => match v {
+                        Value::Int(n) if (1..=256).contains(n) => k = *n as usize,
+                        _ => return Err(bad("an integer from 1 to 256")),
+                    },
+                    "lambda" => match v.as_f64() {
+                        Some(x) if x.is_finite() && x >= 0.0 => lambda = x,
+                        _ => return Err(bad("a number >= 0")),
+                    },
+                    "smoothing" => match v.as_f64() {
+                        Some(x) if x.is_finite() && x >= 0.0 => r.smoothing_hz = x,
+                        _ => return Err(bad("a number of Hz >= 0")),
+                    },
+                    "contacts" => match v {
+                        Value::Bool(b) => r.contacts = *b,
+                        _ => return Err(bad("true or false")),
+                    },
+                    _ => {
+                        let keys = crate::script::api::PRIOR_KEYS.iter().map(|k| k.0);
+                        let hint = closest(key, keys).map(|s| format!(" (did you mean '{s}'?)")).unwrap_or_default();
+                        return Err(a.err(format!("unknown prior option '{key}'{hint}")));
+                    }
+                }
+            }
+        }
+        r.model = if model == "ridge" { ModelKind::Ridge { lambda } } else { ModelKind::Knn { k } };
+        self.solver.prior = Some(r);
+        Ok(Value::Unit)
+    }
+
     pub fn solver_opts(&mut self, a: &Args) -> HostResult {
         let opts = a.map(0)?;
         let mut s = self.solver.clone();

@@ -156,6 +156,8 @@ pub struct RecipeSolverOptions {
     pub budget_us: Option<u64>,
     /// `lock(joint)` / `unlock(joint)`: (joint index, locked), one entry per joint, in call order.
     pub locks: Vec<(usize, bool)>,
+    /// What `prior(options)` asked for (the session uses it when it has a prior).
+    pub prior: Option<crate::prior::PriorRequest>,
 }
 
 /// What a recipe asked for with `calibrate(options)` (see docs/calibration.md): calibrate marker

@@ -97,6 +97,11 @@ pub struct Session {
     /// The One Euro filters of the sensors, and the filtered copy of the frame they write.
     one_euro: OneEuroBank,
     filtered: Option<SensorFrame>,
+    /// The pose prior (`--prior`), used while the recipe calls `prior(...)`.
+    prior: Option<crate::prior::PriorRuntime>,
+    prior_warned: bool,
+    /// Joints out of the solver's scope (helper bones, `lock`).
+    locked: Vec<bool>,
 }
 
 impl Session {
@@ -132,6 +137,9 @@ impl Session {
             osc_unsent: 0,
             one_euro: OneEuroBank::default(),
             filtered: None,
+            prior: None,
+            prior_warned: false,
+            locked: Vec::new(),
         };
         s.refresh_params();
         s.refresh_filters();
@@ -147,6 +155,20 @@ impl Session {
     /// Messages sent by `osc_send` so far.
     pub fn osc_sent(&self) -> u64 {
         self.osc.as_ref().map_or(0, |o| o.sent)
+    }
+
+    /// Makes a pose prior available to the recipe's `prior(...)` call; refused when the prior was
+    /// built for another skeleton.
+    pub fn set_prior(&mut self, data: std::sync::Arc<crate::prior::PriorData>) -> anyhow::Result<()> {
+        let runtime =
+            crate::prior::PriorRuntime::new(data, &self.skeleton).map_err(|e| anyhow::anyhow!("--prior: {e}"))?;
+        self.prior = Some(runtime);
+        Ok(())
+    }
+
+    /// The prior in use, with its query counters.
+    pub fn prior(&self) -> Option<&crate::prior::PriorRuntime> {
+        self.prior.as_ref()
     }
 
     pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
@@ -221,6 +243,7 @@ impl Session {
                 *slot = l;
             }
         }
+        self.locked.clone_from(&locked);
         if !locked.iter().any(|&l| l) {
             self.solver.set_scope(None);
             return;
@@ -275,11 +298,21 @@ impl Session {
         if let Err(e) = self.recipe.current_mut().on_frame(frame, &mut self.tasks, &self.skeleton) {
             push_bounded(&mut self.errors, e.to_string());
         }
+        let time_s = frame.time_s;
         let dt = match self.last_time_s {
             Some(t) if frame.time_s > t => frame.time_s - t,
             _ => 0.0,
         };
         self.last_time_s = Some(frame.time_s);
+        update_prior(
+            &mut self.prior,
+            &mut self.prior_warned,
+            self.recipe.current().solver_options().prior.as_ref(),
+            (&self.skeleton, &self.posture, &self.locked),
+            &mut self.tasks,
+            (time_s, self.options.up),
+            (&mut self.errors, &mut self.messages),
+        );
         self.tasks.advance_ramps(dt);
         let t2 = Instant::now();
         let mut params = self.params.clone();
@@ -369,6 +402,34 @@ impl Session {
             sink.finish()?;
         }
         Ok(())
+    }
+}
+
+/// The prior's constraints for this frame, from the goals the recipe just set (a function of the
+/// session's fields rather than a method: the frame being processed still borrows the session).
+fn update_prior(
+    prior: &mut Option<crate::prior::PriorRuntime>,
+    warned: &mut bool,
+    request: Option<&crate::prior::PriorRequest>,
+    (skeleton, posture, locked): (&Skeleton, &Posture, &[bool]),
+    tasks: &mut TaskSet,
+    (time_s, up): (f64, UpAxis),
+    (errors, messages): (&mut Vec<String>, &mut Vec<String>),
+) {
+    match (request, prior) {
+        (Some(request), Some(prior)) => {
+            if let Err(e) = prior.update(skeleton, tasks, posture, locked, time_s, up, request) {
+                push_bounded(errors, format!("prior: {e}"));
+            }
+        }
+        (Some(_), None) if !*warned => {
+            *warned = true;
+            messages.push(
+                "prior(...): this session has no pose prior (give --prior FILE); the recipe runs without one".into(),
+            );
+        }
+        (None, Some(prior)) => prior.clear(tasks),
+        _ => {}
     }
 }
 

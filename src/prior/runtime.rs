@@ -1,0 +1,526 @@
+//! The prior in a session: every frame, after the recipe has set its goals and before the solve, the
+//! sensed effectors' goals are turned into features, the model predicts a whole posture, and that
+//! prediction becomes constraints below the sensors:
+//!
+//! - at the request's level N, a foot the prior finds planted is held where it is (a fix-position
+//!   constraint, released when the prior lifts it): no skating while the database says the foot is
+//!   on the ground;
+//! - at level N + 1 (N without contacts), the body root at its predicted place in the heading frame;
+//! - below every level, every unlocked joint below the body root is attracted to its predicted value:
+//!   an attraction of gain 1 in the last null space is the least-squares solution of a level of joint
+//!   targets on every degree of freedom (the projector of the null space applied to the difference),
+//!   at the cost of one projection instead of a level with as many rows as the body has degrees of
+//!   freedom. The recipe's own `posture(...)` attraction adds to it.
+//!
+//! Strict priority does the rest: the sensors above are solved first and exactly, and the prior only
+//! decides what they leave free. The features of a sensor whose sample is missing come from the
+//! posture solved on the previous frame, so losing a sensor never changes which features are
+//! searched.
+
+use super::features::{Effector, EffectorPose, FeatureLayout, TargetLayout, VELOCITY_LAG_S};
+use super::file::PriorData;
+use super::model::{Model, ModelKind};
+use crate::kinematics::{forward_kinematics, FkBuffer};
+use crate::posture::Posture;
+use crate::skeleton::{Skeleton, UpAxis};
+use crate::tasks::{Task, TaskHandle, TaskKind, TaskSet};
+use glam::{DQuat, DVec3};
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What a recipe's `prior(#{ ... })` asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PriorRequest {
+    /// Level of the foot contacts; the predicted pose goes one level below (see the module docs).
+    pub priority: u32,
+    /// Weight of the predicted pose's constraints.
+    pub weight: f64,
+    pub model: ModelKind,
+    /// Cut-off of the first-order smoothing of the prediction, Hz (0: none).
+    pub smoothing_hz: f64,
+    /// Hold planted feet.
+    pub contacts: bool,
+}
+
+impl Default for PriorRequest {
+    fn default() -> Self {
+        PriorRequest { priority: 3, weight: 1.0, model: ModelKind::default(), smoothing_hz: 4.0, contacts: false }
+    }
+}
+
+impl PriorRequest {
+    /// The level of the predicted pose.
+    pub fn pose_priority(&self) -> u32 {
+        if self.contacts {
+            self.priority + 1
+        } else {
+            self.priority
+        }
+    }
+}
+
+/// A planted share above this plants a foot, below [`RELEASE_SHARE`] lifts it (hysteresis, so a
+/// share near one half does not toggle the hold every frame).
+pub const PLANT_SHARE: f64 = 0.65;
+pub const RELEASE_SHARE: f64 = 0.35;
+/// Tolerance of the prior's constraints (radians, metres): the prediction is not more precise than
+/// this, so converging further would only spend iterations.
+pub const POSE_TOLERANCE: f64 = 0.02;
+
+/// The model fitted for one set of sensed effectors.
+struct Fitted {
+    key: Vec<(usize, [u64; 3], bool)>,
+    /// Features of the session (world up).
+    layout: FeatureLayout,
+    targets: TargetLayout,
+    model: Model,
+}
+
+/// The prior's state in one session.
+pub struct PriorRuntime {
+    data: Arc<PriorData>,
+    fitted: Option<Fitted>,
+    /// Skeleton the model was fitted on ([`Skeleton::id`]): a calibration refits.
+    skeleton_id: u64,
+    model_kind: ModelKind,
+    /// The attraction to the predicted posture, and its reference (every degree of freedom).
+    posture_task: Option<TaskHandle>,
+    reference: Vec<f64>,
+    root_tasks: Option<(TaskHandle, TaskHandle)>,
+    feet: [Option<TaskHandle>; 2],
+    history: VecDeque<(f64, Vec<DVec3>)>,
+    smoothed: Vec<f64>,
+    raw: Vec<f64>,
+    features: Vec<f64>,
+    last_time_s: Option<f64>,
+    heading: DQuat,
+    fk: FkBuffer,
+    poses: Vec<EffectorPose>,
+    /// Queries answered and the microseconds they took (feature extraction and model).
+    pub queries: u64,
+    pub query_us: f64,
+    /// Sum over queries of the distance to the nearest database frame (k-NN), metres.
+    pub nearest_m: f64,
+}
+
+impl PriorRuntime {
+    /// A prior for sessions on `skeleton`; refused when it was built for another skeleton.
+    pub fn new(data: Arc<PriorData>, skeleton: &Skeleton) -> Result<Self, String> {
+        let data = match data.header.skeleton.check(skeleton) {
+            Ok(()) => data,
+            Err(e) => Arc::new(moved_onto(&data, skeleton).map_err(|why| format!("{e}, and {why}"))?),
+        };
+        if data.frame_count() == 0 {
+            return Err("the prior holds no frame".into());
+        }
+        Ok(PriorRuntime {
+            data,
+            fitted: None,
+            skeleton_id: skeleton.id(),
+            model_kind: ModelKind::default(),
+            posture_task: None,
+            reference: Vec::new(),
+            root_tasks: None,
+            feet: [None; 2],
+            history: VecDeque::new(),
+            smoothed: Vec::new(),
+            raw: Vec::new(),
+            features: Vec::new(),
+            last_time_s: None,
+            heading: DQuat::IDENTITY,
+            fk: FkBuffer::new(skeleton),
+            poses: Vec::new(),
+            queries: 0,
+            query_us: 0.0,
+            nearest_m: 0.0,
+        })
+    }
+
+    pub fn data(&self) -> &PriorData {
+        &self.data
+    }
+
+    fn owns(&self, h: TaskHandle) -> bool {
+        self.posture_task == Some(h)
+            || self.root_tasks.is_some_and(|(a, b)| a == h || b == h)
+            || self.feet.contains(&Some(h))
+    }
+
+    /// Removes every constraint the prior put in `tasks`.
+    pub fn clear(&mut self, tasks: &mut TaskSet) {
+        if let Some(h) = self.posture_task.take() {
+            tasks.remove(h);
+        }
+        if let Some((a, b)) = self.root_tasks.take() {
+            tasks.remove(a);
+            tasks.remove(b);
+        }
+        for h in self.feet.iter_mut().filter_map(|f| f.take()) {
+            tasks.remove(h);
+        }
+    }
+
+    /// One frame (see the module documentation). `posture` is the one the previous frame left,
+    /// `locked[j]` says which joints are out of the solver's scope.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        skeleton: &Skeleton,
+        tasks: &mut TaskSet,
+        posture: &Posture,
+        locked: &[bool],
+        time_s: f64,
+        up: UpAxis,
+        request: &PriorRequest,
+    ) -> Result<(), String> {
+        // A reload clears the task set: forget handles that are gone.
+        if self.posture_task.is_some_and(|h| tasks.get(h).is_none())
+            || self.root_tasks.is_some_and(|(a, _)| tasks.get(a).is_none())
+        {
+            self.clear(tasks);
+        }
+        for f in self.feet.iter_mut() {
+            if f.is_some_and(|h| tasks.get(h).is_none()) {
+                *f = None;
+            }
+        }
+        forward_kinematics(skeleton, posture, &mut self.fk);
+        let sensed = self.sensed(tasks, request.priority);
+        if sensed.is_empty() {
+            self.clear(tasks);
+            return Ok(());
+        }
+        let key: Vec<(usize, [u64; 3], bool)> =
+            sensed.iter().map(|s| (s.0.joint, s.0.offset_m.to_array().map(f64::to_bits), s.0.orientation)).collect();
+        let refit = match &self.fitted {
+            Some(f) => f.key != key || self.skeleton_id != skeleton.id() || self.model_kind != request.model,
+            None => true,
+        };
+        if refit {
+            let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
+            self.fitted = Some(fit(&self.data, skeleton, effectors, up, request.model, key)?);
+            self.skeleton_id = skeleton.id();
+            self.model_kind = request.model;
+            self.history.clear();
+            self.last_time_s = None;
+        }
+        let Some(fitted) = &self.fitted else { return Ok(()) };
+        let t0 = Instant::now();
+
+        // Where the sensed effectors are: their goals, or the last solved posture where a sample is
+        // missing.
+        self.poses.clear();
+        for (e, goal_m, goal_rot) in &sensed {
+            let fk_pose = EffectorPose {
+                position_m: self.fk.point_world(e.joint, e.offset_m),
+                rotation: self.fk.world_from_joint[e.joint].quat(),
+            };
+            self.poses.push(EffectorPose {
+                position_m: goal_m.unwrap_or(fk_pose.position_m),
+                rotation: goal_rot.unwrap_or(fk_pose.rotation),
+            });
+        }
+        let positions: Vec<DVec3> = self.poses.iter().map(|p| p.position_m).collect();
+        let before = self
+            .history
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= time_s - VELOCITY_LAG_S + 1e-9)
+            .or(self.history.front())
+            .map(|(_, p)| p.clone())
+            .unwrap_or_else(|| positions.clone());
+        self.history.push_back((time_s, positions));
+        while self.history.len() > 2 && self.history[1].0 <= time_s - VELOCITY_LAG_S {
+            self.history.pop_front();
+        }
+        if let Some(h) = fitted.layout.heading(self.poses[fitted.layout.reference].rotation) {
+            self.heading = h;
+        }
+        let heading = self.heading;
+        self.features.resize(fitted.layout.dims(), 0.0);
+        fitted.layout.write(&self.poses, &before, heading, &mut self.features);
+        self.raw.resize(fitted.targets.len, 0.0);
+        self.nearest_m += fitted.model.predict(&self.features, &mut self.raw);
+
+        // First-order smoothing of the prediction (in the encoded space, where angles are cosines and
+        // sines, so it never wraps).
+        let dt = self.last_time_s.map_or(0.0, |t| (time_s - t).max(0.0));
+        self.last_time_s = Some(time_s);
+        let alpha = if self.smoothed.len() != self.raw.len() || request.smoothing_hz <= 0.0 || dt <= 0.0 {
+            1.0
+        } else {
+            1.0 - (-std::f64::consts::TAU * request.smoothing_hz * dt).exp()
+        };
+        if self.smoothed.len() != self.raw.len() {
+            self.smoothed.clone_from(&self.raw);
+        }
+        for (s, r) in self.smoothed.iter_mut().zip(&self.raw) {
+            *s += alpha * (r - *s);
+        }
+        self.queries += 1;
+        self.query_us += t0.elapsed().as_secs_f64() * 1e6;
+
+        let y = &self.smoothed;
+        let targets = &fitted.targets;
+        let layout = &fitted.layout;
+        let pose_level = request.pose_priority();
+        // The predicted posture below the body root, as the attraction of the last null space (see
+        // the module documentation): values near the current ones where an angle wraps.
+        if self.reference.len() != skeleton.dof_count() {
+            self.reference = vec![0.0; skeleton.dof_count()];
+        }
+        self.reference.copy_from_slice(&posture.q);
+        for &(i, slot, angle) in &targets.dofs {
+            let j = skeleton.dof_joint(i);
+            if locked.get(j).copied().unwrap_or(false) {
+                continue;
+            }
+            self.reference[i] = if angle {
+                let a = y[slot + 1].atan2(y[slot]);
+                // The turn nearest the current value: a joint at 179 degrees aims at -179 + 360.
+                posture.q[i] + wrap_angle(a - posture.q[i])
+            } else {
+                y[slot]
+            };
+        }
+        let gain = request.weight.clamp(0.0, 1.0);
+        match self.posture_task.and_then(|h| tasks.get_mut(h)) {
+            Some(task) => {
+                if let TaskKind::Posture { reference, gain: g } = &mut task.kind {
+                    reference.clone_from(&self.reference);
+                    *g = gain;
+                }
+            }
+            None => {
+                self.posture_task = Some(
+                    tasks.insert(
+                        Task::new(TaskKind::Posture { reference: self.reference.clone(), gain })
+                            .with_name("prior:posture")
+                            .with_priority(pose_level),
+                    ),
+                );
+            }
+        }
+        let root = targets.body;
+        // The body root, placed in the heading frame.
+        let s = targets.root_slot;
+        let origin = layout.origin(&self.poses);
+        let goal_m = origin + layout.from_frame(heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
+        let c = DQuat::from_xyzw(y[s + 3], y[s + 4], y[s + 5], y[s + 6]);
+        let goal = if c.length_squared() > 1e-12 {
+            layout.rotation_from_frame(heading, c.normalize())
+        } else {
+            self.fk.world_from_joint[root].quat()
+        };
+        match self.root_tasks {
+            Some((a, b)) => {
+                if let Some(TaskKind::Position { goal_m: g, .. }) = tasks.get_mut(a).map(|t| &mut t.kind) {
+                    *g = goal_m;
+                }
+                if let Some(TaskKind::Orientation { goal: g, .. }) = tasks.get_mut(b).map(|t| &mut t.kind) {
+                    *g = goal;
+                }
+                for h in [a, b] {
+                    if let Some(t) = tasks.get_mut(h) {
+                        t.priority = pose_level;
+                        t.weight = request.weight;
+                    }
+                }
+            }
+            None => {
+                let a = tasks.insert(
+                    Task::new(TaskKind::position(root, DVec3::ZERO, goal_m))
+                        .with_name("prior:root_position")
+                        .with_priority(pose_level)
+                        .with_weight(request.weight)
+                        .with_tolerance(POSE_TOLERANCE),
+                );
+                let b = tasks.insert(
+                    Task::new(TaskKind::Orientation { effector: root, goal })
+                        .with_name("prior:root_orientation")
+                        .with_priority(pose_level)
+                        .with_weight(request.weight)
+                        .with_tolerance(POSE_TOLERANCE),
+                );
+                self.root_tasks = Some((a, b));
+            }
+        }
+        // Planted feet.
+        for (k, foot) in targets.feet.iter().enumerate() {
+            let share = y[targets.contact_slot + k];
+            let (Some(ankle), true) = (*foot, request.contacts) else {
+                if let Some(h) = self.feet[k].take() {
+                    tasks.remove(h);
+                }
+                continue;
+            };
+            match self.feet[k] {
+                None if share > PLANT_SHARE => {
+                    let name = if k == 0 { "prior:left_foot" } else { "prior:right_foot" };
+                    self.feet[k] = Some(
+                        tasks.insert(
+                            Task::new(TaskKind::FixPosition {
+                                effector: ankle,
+                                local_offset_m: DVec3::ZERO,
+                                held_m: None,
+                            })
+                            .with_name(name)
+                            .with_priority(request.priority)
+                            .with_tolerance(0.001),
+                        ),
+                    );
+                }
+                Some(h) if share < RELEASE_SHARE => {
+                    tasks.remove(h);
+                    self.feet[k] = None;
+                }
+                Some(h) => {
+                    if let Some(t) = tasks.get_mut(h) {
+                        t.priority = request.priority;
+                    }
+                }
+                None => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// The sensed effectors: joints with a position goal (and an orientation goal, when one is set)
+    /// at a level above the prior's, in a stable order. Goals are `None` while the sample is missing.
+    fn sensed(&self, tasks: &TaskSet, below: u32) -> Vec<(Effector, Option<DVec3>, Option<DQuat>)> {
+        let mut out: Vec<(Effector, Option<DVec3>, Option<DQuat>)> = Vec::new();
+        let mut orientations: Vec<(usize, Option<DQuat>)> = Vec::new();
+        for (h, t) in tasks.iter() {
+            if t.priority >= below || self.owns(h) || !t.enabled {
+                continue;
+            }
+            let valid = !t.goal_missing;
+            match &t.kind {
+                TaskKind::Position { effector, local_offset_m, goal_m } => out.push((
+                    Effector { joint: *effector, offset_m: *local_offset_m, orientation: false },
+                    valid.then_some(*goal_m),
+                    None,
+                )),
+                TaskKind::Pose { effector, local_offset_m, goal_m, goal } => out.push((
+                    Effector { joint: *effector, offset_m: *local_offset_m, orientation: true },
+                    valid.then_some(*goal_m),
+                    valid.then_some(*goal),
+                )),
+                TaskKind::Orientation { effector, goal } => orientations.push((*effector, valid.then_some(*goal))),
+                _ => {}
+            }
+        }
+        for (joint, goal) in orientations {
+            if let Some(e) = out.iter_mut().find(|e| e.0.joint == joint && !e.0.orientation) {
+                e.0.orientation = true;
+                e.2 = goal;
+            }
+        }
+        out.sort_by(|a, b| {
+            (a.0.joint, a.0.offset_m.to_array().map(f64::to_bits), a.0.orientation).cmp(&(
+                b.0.joint,
+                b.0.offset_m.to_array().map(f64::to_bits),
+                b.0.orientation,
+            ))
+        });
+        out.dedup_by(|a, b| a.0 == b.0);
+        out
+    }
+}
+
+/// The prior moved onto another version of its rig ([`super::build::transfer`], clip by clip).
+pub fn moved_onto(data: &PriorData, skeleton: &Skeleton) -> Result<PriorData, String> {
+    let source = data.skeleton()?;
+    let mut clips = Vec::with_capacity(data.header.clips.len());
+    for (info, range) in data.clip_ranges() {
+        let (postures, _) = super::build::transfer(&source, &data.postures(range), skeleton)?;
+        clips.push((info.clone(), postures));
+    }
+    let mut moved = PriorData::from_clips(skeleton, clips, &data.header.provenance);
+    moved.header.built_by.clone_from(&data.header.built_by);
+    Ok(moved)
+}
+
+/// An angle in (-pi, pi].
+fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let w = a - t * (a / t).round();
+    if w <= -std::f64::consts::PI {
+        w + t
+    } else {
+        w
+    }
+}
+
+/// Computes the database's features and targets for these effectors on `skeleton` and fits the model.
+fn fit(
+    data: &PriorData,
+    skeleton: &Skeleton,
+    effectors: Vec<Effector>,
+    world_up: UpAxis,
+    kind: ModelKind,
+    key: Vec<(usize, [u64; 3], bool)>,
+) -> Result<Fitted, String> {
+    let session = FeatureLayout::new(skeleton, effectors.clone(), world_up.vector()).ok_or("no sensed effector")?;
+    // The database is in the frame its motion was recorded in (its own up axis).
+    let db = FeatureLayout::new(skeleton, effectors, data.header.up.vector()).ok_or("no sensed effector")?;
+    let targets = TargetLayout::new(skeleton);
+    let (features, values) = database(data, skeleton, &db, &targets);
+    let model = Model::fit(kind, &features, db.dims(), values, targets.len)?;
+    Ok(Fitted { key, layout: session, targets, model })
+}
+
+/// Features (`frames x dims`) and encoded targets (`frames x len`) of the whole database.
+pub fn database(
+    data: &PriorData,
+    skeleton: &Skeleton,
+    layout: &FeatureLayout,
+    targets: &TargetLayout,
+) -> (Vec<f64>, Vec<f32>) {
+    let frames = data.frame_count();
+    let dims = layout.dims();
+    let mut features = vec![0.0; frames * dims];
+    let mut values = vec![0f32; frames * targets.len];
+    let mut fk = FkBuffer::new(skeleton);
+    let mut posture = Posture { q: vec![0.0; skeleton.dof_count()] };
+    let mut poses = Vec::new();
+    for (clip, range) in data.clip_ranges() {
+        let rate = if clip.rate_hz.is_finite() && clip.rate_hz > 0.0 { clip.rate_hz } else { 60.0 };
+        let lag = ((VELOCITY_LAG_S * rate).round() as usize).max(1);
+        let mut all: Vec<Vec<EffectorPose>> = Vec::with_capacity(range.len());
+        let mut ankles: Vec<[DVec3; 2]> = Vec::with_capacity(range.len());
+        let mut heading = DQuat::IDENTITY;
+        for f in range.clone() {
+            for (q, &v) in posture.q.iter_mut().zip(data.frame(f)) {
+                *q = v as f64;
+            }
+            forward_kinematics(skeleton, &posture, &mut fk);
+            layout.poses(&fk, &mut poses);
+            if let Some(h) = layout.heading(poses[layout.reference].rotation) {
+                heading = h;
+            }
+            let origin = layout.origin(&poses);
+            let row = &mut values[f * targets.len..(f + 1) * targets.len];
+            targets.encode(&posture.q, &fk, layout, origin, heading, row);
+            ankles.push(targets.feet.map(|a| a.map_or(DVec3::splat(f64::NAN), |j| fk.joint_position(j))));
+            let k = f - range.start;
+            let before: Vec<DVec3> =
+                (if k >= lag { &all[k - lag] } else { &poses }).iter().map(|p| p.position_m).collect();
+            let before = if k >= lag {
+                before
+            } else {
+                all.first().map_or(before, |p| p.iter().map(|p| p.position_m).collect())
+            };
+            layout.write(&poses, &before, heading, &mut features[f * dims..(f + 1) * dims]);
+            all.push(poses.clone());
+        }
+        let planted = super::features::planted(&ankles, layout.up(), rate);
+        for (k, f) in range.enumerate() {
+            for foot in 0..2 {
+                values[f * targets.len + targets.contact_slot + foot] = planted[k][foot] as u8 as f32;
+            }
+        }
+    }
+    (features, values)
+}
