@@ -286,7 +286,7 @@ fn real_case(
     let idx = calibrate::sensor_indices(&trial, &subset);
     let mut fit = PoseFit::new(&result.markers, &result.skeleton, trial.up, 100);
     let mut posture = Posture::rest(&result.skeleton);
-    primo::session::align_up(&result.skeleton, &mut posture, trial.up);
+    primo::solver::align_up(&result.skeleton, &mut posture, trial.up);
     let mut fk = FkBuffer::new(&result.skeleton);
     let mut stats = calibrate::RmsStats::default();
     for f in 0..trial.frame_count() {

@@ -300,7 +300,7 @@ impl primo::sinks::Sink for LiveRecorder {
                 let (g, e) = out
                     .tasks
                     .get(t.handle)
-                    .map(|task| viewer::messages::constraint_points(task, out.fk, self.up))
+                    .map(|task| primo::tasks::points::constraint_points(task, out.fk, self.up))
                     .unwrap_or((None, None));
                 (t.handle.to_bits(), g, e)
             })

@@ -328,7 +328,7 @@ pub fn calibrate(
     let mut priors: Vec<Marker> = markers.to_vec();
     let mut total_scale = vec![1.0; skel.joint_count()];
     let mut rest = Posture::rest(&skel);
-    crate::session::align_up(&skel, &mut rest, recording.up);
+    crate::solver::align_up(&skel, &mut rest, recording.up);
     let mut postures = vec![rest.clone(); frames.len()];
     let mut fit = PoseFit::new(&current, &skel, recording.up, options.pose_iterations);
     let mut first = PoseFit::new(&current, &skel, recording.up, options.pose_iterations * 3);

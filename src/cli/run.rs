@@ -140,8 +140,8 @@ fn stopped() -> bool {
 
 fn add_osc_sink(args: &RunArgs, session: &mut Session) -> anyhow::Result<()> {
     if let Some(target) = &args.osc_out {
-        let config = crate::devices::osc::OscOutConfig { rate_hz: args.osc_rate, ..Default::default() };
-        session.add_sink(Box::new(crate::devices::osc::OscOut::new(target, config)?));
+        let config = crate::sinks::osc::OscOutConfig { rate_hz: args.osc_rate, ..Default::default() };
+        session.add_sink(Box::new(crate::sinks::osc::OscOut::new(target, config)?));
         session.set_osc_target(target)?;
     }
     Ok(())

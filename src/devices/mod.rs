@@ -28,7 +28,7 @@
 //!   alignment and sensor offsets are applied to every sample before anyone sees it.
 //!
 //! The other direction, playing a recording out as a live device for tests and demonstrations, is
-//! [`emulate`]; sending solved postures out over OSC is [`osc::OscOut`].
+//! [`emulate`]; sending solved postures out over OSC is [`crate::sinks::osc::OscOut`].
 
 use crate::frame::SensorFrame;
 use crate::recordings::{RecordingError, Sample};

@@ -26,7 +26,7 @@ pub mod stick;
 
 pub use font::{ensure_font, FontStatus};
 pub use html::{format_number, html_report, html_report_string, html_report_with};
-pub use report::{ConstraintRecord, FrameRecord, LevelStats, Report, Summary};
+pub use report::{ConstraintRecord, FrameRecord, LevelSummary, Report, RunSummary};
 pub use stick::{stick_figure_svg, stick_figure_svg_with, StickStyle, View, ViewBounds};
 
 use crate::posture::Posture;

@@ -8,6 +8,8 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+pub use crate::sinks::{LevelSummary, RunSummary};
+
 /// A whole report: every frame, and the summary when the run finished.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Report {
@@ -17,7 +19,7 @@ pub struct Report {
     pub frames: Vec<FrameRecord>,
     /// The run's own summary; `None` for an unfinished or repaired report (see [`Report::summary`]).
     #[serde(default)]
-    pub summary: Option<Summary>,
+    pub summary: Option<RunSummary>,
     /// True when the file was repaired, on disk by `primo` or in memory by [`Report::from_json_str`].
     #[serde(default)]
     pub repaired: bool,
@@ -63,36 +65,6 @@ pub struct ConstraintRecord {
     /// World effector point after the solve, metres: the other end of the viewer's error line.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub effector_m: Option<[f64; 3]>,
-}
-
-/// Session totals, as written by [`crate::sinks::RunSummary`].
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(default)]
-pub struct Summary {
-    pub frames: usize,
-    pub iterations_total: usize,
-    pub iterations_mean: f64,
-    pub iterations_max: usize,
-    pub solve_time_us_mean: f64,
-    pub clamped_frames: usize,
-    pub non_finite_frames: usize,
-    pub levels: Vec<LevelStats>,
-    pub status_counts: BTreeMap<String, usize>,
-}
-
-/// Statistics of one priority level over a session.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(default)]
-pub struct LevelStats {
-    pub priority: u32,
-    /// Frames in which the level had at least one active constraint.
-    pub frames: usize,
-    /// Mean and maximum over those frames of the level's residual (root of the sum of squares of its
-    /// active constraints' residuals).
-    pub residual_mean: f64,
-    pub residual_max: f64,
-    /// Share of those frames in which every active constraint of the level was within tolerance.
-    pub within_tolerance_share: f64,
 }
 
 /// What a residual of this constraint kind is measured in: `"m"` or `"rad"` (a `pose` mixes both).
@@ -149,7 +121,7 @@ impl Report {
 
     /// The run's summary when the file has one, else one computed from the frames (the same
     /// definitions as [`crate::sinks::RunSummary`]).
-    pub fn summary(&self) -> Summary {
+    pub fn summary(&self) -> RunSummary {
         match &self.summary {
             Some(s) => s.clone(),
             None => self.computed_summary(),
@@ -157,8 +129,8 @@ impl Report {
     }
 
     /// A summary computed from the frames alone.
-    pub fn computed_summary(&self) -> Summary {
-        let mut s = Summary { frames: self.frames.len(), ..Default::default() };
+    pub fn computed_summary(&self) -> RunSummary {
+        let mut s = RunSummary { frames: self.frames.len(), ..Default::default() };
         let mut within: BTreeMap<u32, usize> = BTreeMap::new();
         for f in &self.frames {
             s.iterations_total += f.iterations;
@@ -175,7 +147,7 @@ impl Report {
                 let idx = match s.levels.iter().position(|l| l.priority == level) {
                     Some(i) => i,
                     None => {
-                        s.levels.push(LevelStats { priority: level, ..Default::default() });
+                        s.levels.push(LevelSummary { priority: level, ..Default::default() });
                         s.levels.len() - 1
                     }
                 };

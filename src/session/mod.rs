@@ -10,13 +10,12 @@
 
 use crate::filter::{FilterConfig, OneEuroBank};
 use crate::frame::SensorFrame;
-use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
 use crate::script::{LiveRecipe, Recipe, ReloadOutcome};
 use crate::sinks::{FrameOut, RunSummary, Sink};
 use crate::skeleton::{Skeleton, UpAxis};
 use crate::solver::{SolveReport, Solver, SolverMode, SolverParams};
-use crate::tasks::{Recruiting, Task, TaskKind, TaskSet};
+use crate::tasks::TaskSet;
 use std::time::Instant;
 
 /// How hard each frame is solved.
@@ -91,7 +90,7 @@ pub struct Session {
     /// Calibrated marker offsets, put back on the constraints after every hot reload.
     calibrated_markers: Option<Vec<crate::calibrate::Marker>>,
     /// Where `osc_send` messages go (`--osc-out`); without one they are counted in `osc_unsent`.
-    osc: Option<crate::devices::osc::RecipeOscSender>,
+    osc: Option<crate::sinks::osc::RecipeOscSender>,
     /// `osc_send` messages that had no target.
     pub osc_unsent: u64,
     /// The One Euro filters of the sensors, and the filtered copy of the frame they write.
@@ -114,7 +113,7 @@ impl Session {
         // The first frame converges from the neutral standing pose (the zero pose of the default
         // humanoid; on imported rigs the zero pose may have the limbs pointing anywhere).
         let mut posture = Posture::neutral(&skeleton);
-        align_up(&skeleton, &mut posture, options.up);
+        crate::solver::align_up(&skeleton, &mut posture, options.up);
         let params = SolverParams::default();
         let mut s = Session {
             skeleton,
@@ -148,7 +147,7 @@ impl Session {
 
     /// Sends the recipe's `osc_send` messages to `target` (`ADDR:PORT`).
     pub fn set_osc_target(&mut self, target: &str) -> anyhow::Result<()> {
-        self.osc = Some(crate::devices::osc::RecipeOscSender::new(target)?);
+        self.osc = Some(crate::sinks::osc::RecipeOscSender::new(target)?);
         Ok(())
     }
 
@@ -439,25 +438,4 @@ fn push_bounded(errors: &mut Vec<String>, e: String) {
         errors.remove(0);
     }
     errors.push(e);
-}
-
-/// Turns the root so that the skeleton's up axis points along the world's, by solving an orientation
-/// task on the root alone (works for any order of the root's rotation axes).
-pub fn align_up(skeleton: &Skeleton, posture: &mut Posture, world_up: UpAxis) {
-    if skeleton.up == world_up {
-        return;
-    }
-    let rot = glam::DQuat::from_rotation_arc(skeleton.up.vector(), world_up.vector());
-    let mut fk = FkBuffer::new(skeleton);
-    crate::kinematics::forward_kinematics(skeleton, posture, &mut fk);
-    let goal = rot * fk.world_from_joint[0].quat();
-    let mut tasks = TaskSet::new();
-    tasks.insert(
-        Task::new(TaskKind::Orientation { effector: 0, goal })
-            .with_recruiting(Recruiting::Joints(vec![0]))
-            .with_tolerance(1e-9)
-            .with_max_step(0.5),
-    );
-    let params = SolverParams { max_iterations: 100, ..SolverParams::default() };
-    Solver::new().solve(skeleton, &mut tasks, posture, &params);
 }

@@ -14,6 +14,7 @@
 //! - [`BvhSink`]: the BVH writer of [`crate::recordings::bvh`], whose frame count is patched in place.
 
 pub mod gltf;
+pub mod osc;
 
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
@@ -167,21 +168,29 @@ fn create_parent(path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Running statistics of one priority level over a session.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+/// Running statistics of one priority level over a session: what the report's summary holds for
+/// each level and what [`crate::plot`] reads back.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct LevelSummary {
     pub priority: u32,
+    /// Frames in which the level had at least one active constraint.
     pub frames: usize,
+    /// Mean and maximum over those frames of the level's residual (root of the sum of squares of its
+    /// active constraints' residuals).
     pub residual_mean: f64,
     pub residual_max: f64,
-    /// Share of frames where every active task of the level was within tolerance.
+    /// Share of those frames in which every active constraint of the level was within tolerance.
     pub within_tolerance_share: f64,
     #[serde(skip)]
-    within: usize,
+    pub(crate) within: usize,
 }
 
-/// Session totals shared by the report and the summary table.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+/// Session totals shared by the report and the summary table: the one schema of the report's
+/// `summary`, written here and read back by [`crate::plot::Report`] (fields missing from an older
+/// file take their defaults).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct RunSummary {
     pub frames: usize,
     pub iterations_total: usize,
@@ -238,7 +247,7 @@ impl RunSummary {
 /// generation, constraints: [{id, name, kind, level, residual, active, within_tolerance, goal_m,
 /// effector_m}]} ...], "summary": {...}}`. `goal_m` and `effector_m` are the constraint's world goal
 /// point and effector point after the solve (metres, rounded to 1 µm), the points the live viewer draws
-/// its error lines between (see [`crate::viewer::messages::constraint_points`]); they are left out for
+/// its error lines between (see [`crate::tasks::points::constraint_points`]); they are left out for
 /// kinds without points, so readers that predate them are unaffected. Each frame stays one line, as
 /// [`close_unfinished_report`] needs.
 pub struct ReportJson {
@@ -317,7 +326,7 @@ impl Sink for ReportJson {
                 });
                 // The same points as the live viewer's frames, at full precision before rounding.
                 let (goal, effector) =
-                    task.map(|x| crate::viewer::messages::constraint_points(x, o.fk, up)).unwrap_or((None, None));
+                    task.map(|x| crate::tasks::points::constraint_points(x, o.fk, up)).unwrap_or((None, None));
                 if let Some(map) = c.as_object_mut() {
                     for (key, p) in [("goal_m", goal), ("effector_m", effector)] {
                         if let Some(p) = report_point(p) {

@@ -30,6 +30,7 @@
 //! assert!(tasks.get(hand).is_none());
 //! ```
 
+pub mod points;
 pub mod support;
 pub mod upright;
 

@@ -157,9 +157,11 @@ impl Sink for ViewerSink {
             msg.sensor_valid.push(u8::from(s.valid));
         }
         msg.constraints = messages::constraint_msgs(out.report, out.tasks, out.fk, self.up);
-        if let Some(joints) = messages::support_joints(out.tasks) {
-            msg.support_m =
-                messages::support_polygon(out.fk, &joints, self.up).into_iter().map(messages::point).collect();
+        if let Some(joints) = crate::tasks::points::support_joints(out.tasks) {
+            msg.support_m = crate::tasks::points::support_polygon(out.fk, &joints, self.up)
+                .into_iter()
+                .map(messages::point)
+                .collect();
         }
         self.shared.publish(Arc::new(msg), scene);
         self.frames += 1;

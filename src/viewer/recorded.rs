@@ -76,8 +76,10 @@ pub fn recorded_frames(run: &RecordedRun, title: &str, with_rotations: bool) -> 
         forward_kinematics(run.skeleton, posture, &mut fk);
         let mut msg = FrameMsg { index: i as u64, time_s: i as f64 * dt, ..Default::default() };
         messages::fill_body(&mut msg, &fk, run.skeleton.joint_count(), run.up, with_rotations);
-        msg.support_m =
-            messages::support_polygon(&fk, &run.support_joints, run.up).into_iter().map(messages::point).collect();
+        msg.support_m = crate::tasks::points::support_polygon(&fk, &run.support_joints, run.up)
+            .into_iter()
+            .map(messages::point)
+            .collect();
         if let Some(rec) = run.recording.filter(|r| i < r.frame_count()) {
             for s in rec.frame(i) {
                 let p = if s.valid && s.position.is_finite() { s.position } else { glam::DVec3::ZERO };
