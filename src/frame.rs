@@ -1,7 +1,26 @@
-//! One frame of sensor data, as it flows from a device (or a recording replayed as one) to the recipe.
+//! One frame of sensor data, as it flows from a device (or a recording replayed as one) to the recipe,
+//! and the [`Sample`] it is made of. Both sit below the recordings and the devices, which produce them.
 
-use crate::recordings::{Recording, Sample};
+use glam::{DQuat, DVec3};
 use std::sync::Arc;
+
+/// One sensor sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Position in metres, in the recording's frame.
+    pub position: DVec3,
+    /// Orientation (world from sensor), for sensors that measure one (IMUs, trackers).
+    pub orientation: Option<DQuat>,
+    /// False when the sensor was not seen in this frame (the position is then meaningless).
+    pub valid: bool,
+}
+
+impl Sample {
+    pub const MISSING: Sample = Sample { position: DVec3::ZERO, orientation: None, valid: false };
+    pub fn at(position: DVec3) -> Self {
+        Sample { position, orientation: None, valid: true }
+    }
+}
 
 /// Named samples at one instant. Sensor names are shared between frames of one stream.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,15 +35,6 @@ pub struct SensorFrame {
 }
 
 impl SensorFrame {
-    /// Frame `frame` of a recording.
-    pub fn from_recording(recording: &Recording, names: &Arc<[String]>, frame: usize) -> Self {
-        SensorFrame {
-            index: frame as u64,
-            time_s: recording.time_s(frame),
-            names: names.clone(),
-            samples: recording.frame(frame).to_vec(),
-        }
-    }
     /// Case-insensitive lookup of a sensor's index.
     pub fn index_of(&self, name: &str) -> Option<usize> {
         self.names.iter().position(|n| n.eq_ignore_ascii_case(name))

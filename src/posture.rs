@@ -43,13 +43,6 @@ impl Posture {
             *q += d;
         }
     }
-    /// Applies a step in the solver's increments
-    /// ([`crate::kinematics::Coordinates::Increments`]): `q + dq` on every dof except the rotations
-    /// of ball joints, which turn by the local rotation vector `dq` and are read back as the Euler
-    /// angles nearest their previous values (see [`crate::kinematics::ball`]).
-    pub fn integrate_on(&mut self, skeleton: &Skeleton, dq: &[f64]) {
-        crate::kinematics::ball::integrate(skeleton, &mut self.q, dq);
-    }
     /// Moves every value inside its limits; returns how many were moved.
     pub fn clamp_to_limits(&mut self, skeleton: &Skeleton) -> usize {
         let mut n = 0;

@@ -175,7 +175,7 @@ fn gltf_nodes_follow_forward_kinematics_on_a_cmu_clip() {
         return;
     }
     let clip = bvh::read_bvh(&path, 0.0254 / 0.45).unwrap();
-    let up = bvh::guess_up_axis(&clip.skeleton, &clip.postures[0]);
+    let up = primo::rig::guess_up_axis(&clip.skeleton, &clip.postures[0]);
     assert_eq!(up, UpAxis::Y);
     let frames = &clip.postures[..600];
     let worst = check_against_fk(&clip.skeleton, frames, clip.rate_hz, up, &[0, 250, 599]);

@@ -5,8 +5,8 @@
 use primo::devices::emulate::{EmulateConfig, Emulator, Protocol};
 use primo::devices::{open, DeviceOptions};
 use primo::frame::SensorFrame;
-use primo::recordings::synthetic::generate_clarinet;
 use primo::recordings::Recording;
+use primo::sample::generate_clarinet;
 use primo::script::Recipe;
 use primo::session::{Mode, Session, SessionOptions};
 use primo::{Posture, Skeleton};

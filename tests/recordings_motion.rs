@@ -122,7 +122,7 @@ fn cmu_bvh_has_the_cmu_skeleton_and_motion() {
     let knee = s.joint_index("LeftLeg").unwrap();
     assert!((s.joint(knee).offset_m.length() - 7.1578 * CMU_UNIT_M).abs() < 1e-4);
     assert!((q[1] - 1.008).abs() < 0.01);
-    assert!((s.total_mass_kg() - bvh::DEFAULT_BODY_MASS_KG).abs() < 1e-9);
+    assert!((s.total_mass_kg() - primo::rig::DEFAULT_BODY_MASS_KG).abs() < 1e-9);
     assert!(read_s < 5.0, "reading took {read_s} s");
 }
 
@@ -142,7 +142,7 @@ fn game_rig_bvh_is_z_up_in_centimetres() {
     assert!((s.joint(hip).offset_m - DVec3::new(0.0, 0.0, 1.05214241)).length() < 1e-9);
     // The motion is not: the root's channels hold Xrotation -90 degrees in every frame, which stands
     // the rig up along Y (hips at y = 1.05 m) walking along +Z, the usual BVH world.
-    assert_eq!(bvh::guess_up_axis(s, &clip.postures[0]), UpAxis::Y);
+    assert_eq!(primo::rig::guess_up_axis(s, &clip.postures[0]), UpAxis::Y);
     let head = s.joint_index("CC_Base_Head").unwrap();
     let foot = s.joint_index("CC_Base_L_Foot").unwrap();
     let walked = fk_of(s, &clip.postures[170]).joint_position(hip) - fk_of(s, &clip.postures[0]).joint_position(hip);

@@ -7,8 +7,8 @@
 
 use primo::eval::world_joints;
 use primo::frame::SensorFrame;
-use primo::recordings::synthetic::generate_clarinet;
 use primo::recordings::{Recording, Sample};
+use primo::sample::generate_clarinet;
 use primo::script::Recipe;
 use primo::session::{Mode, Session, SessionOptions};
 use primo::{Posture, Skeleton};

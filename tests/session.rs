@@ -3,7 +3,7 @@
 
 use primo::frame::SensorFrame;
 use primo::kinematics::{forward_kinematics, FkBuffer};
-use primo::recordings::synthetic::generate_clarinet;
+use primo::sample::generate_clarinet;
 use primo::script::Recipe;
 use primo::session::{Mode, Session, SessionOptions};
 use primo::solver::SolveStatus;

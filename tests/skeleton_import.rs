@@ -8,11 +8,10 @@ use primo::eval::{self, parse_sensor_spec};
 use primo::frame::SensorFrame;
 use primo::kinematics::{forward_kinematics, FkBuffer};
 use primo::recordings::bvh::read_bvh;
+use primo::rig::{limits, neutral};
 use primo::script::{Language, Recipe};
 use primo::session::{Mode, Session, SessionOptions};
-use primo::skeleton::{
-    aliases::apply_builtin_aliases, file, limits, neutral, Dof, JointSpec, LimitSource, NeutralOrigin, Skeleton,
-};
+use primo::skeleton::{aliases::apply_builtin_aliases, file, Dof, JointSpec, LimitSource, NeutralOrigin, Skeleton};
 use primo::Posture;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -207,7 +206,7 @@ fn solve_clip(clip: &primo::recordings::MotionClip, recipe: &str, sensors: &str,
         rate_hz: clip.rate_hz,
     };
     let specs = parse_sensor_spec(sensors, &skeleton).unwrap_or_else(|e| panic!("{e}"));
-    let up = primo::recordings::bvh::guess_up_axis(&skeleton, &truth.postures[0]);
+    let up = primo::rig::guess_up_axis(&skeleton, &truth.postures[0]);
     let rec = eval::virtual_sensors(&truth, &specs, up);
     let project = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dirs = vec![project.join("scripts")];

@@ -47,8 +47,7 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
             // H-Anim names work on imported skeletons, as in `primo eval` and in recipes.
             super::map_names(&mut clip.skeleton, args.aliases.as_deref())?;
             let specs = crate::eval::parse_sensor_spec(spec, &clip.skeleton)?;
-            let up =
-                clip.postures.first().map(|p| recordings::bvh::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();
+            let up = clip.postures.first().map(|p| crate::rig::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();
             let mut rec = crate::eval::virtual_sensors(&clip, &specs, up);
             if !args.orientations {
                 for f in 0..rec.frame_count() {
@@ -71,8 +70,7 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
             println!("wrote {} frames to {}", clip.postures.len(), args.output.display());
         } else if out_ext == "glb" {
             // The clip's recorded world, whose up axis becomes glTF's +Y.
-            let up =
-                clip.postures.first().map(|p| recordings::bvh::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();
+            let up = clip.postures.first().map(|p| crate::rig::guess_up_axis(&clip.skeleton, p)).unwrap_or_default();
             crate::sinks::gltf::write_glb(&args.output, &clip.skeleton, &clip.postures, clip.rate_hz, up)?;
             println!(
                 "wrote {} frames to {} ({:?} up turned to glTF's +Y)",

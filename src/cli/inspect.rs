@@ -1,7 +1,8 @@
 //! `primo inspect FILE`: a summary of a recording, a motion clip or a skeleton.
 
 use crate::recordings::{self, extension, Recording};
-use crate::skeleton::{aliases::apply_builtin_aliases, helpers, DofKind, LimitSource, NeutralOrigin, Skeleton};
+use crate::rig::{self, helpers};
+use crate::skeleton::{aliases::apply_builtin_aliases, DofKind, LimitSource, NeutralOrigin, Skeleton};
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -37,7 +38,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
                 clip.postures.len() as f64 / clip.rate_hz.max(1e-9)
             );
             if let Some(first) = clip.postures.first() {
-                println!("  up axis of the motion: {:?}", recordings::bvh::guess_up_axis(&clip.skeleton, first));
+                println!("  up axis of the motion: {:?}", rig::guess_up_axis(&clip.skeleton, first));
             }
             print_skeleton(&clip.skeleton);
             print_names(clip.skeleton, args.aliases.as_deref())?;

@@ -62,7 +62,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
                 Some(a) if a == "z" => UpAxis::Z,
                 Some(other) => anyhow::bail!("--up '{other}': use x, y or z"),
                 None => match clip.postures.first() {
-                    Some(p) => crate::recordings::bvh::guess_up_axis(&clip.skeleton, p),
+                    Some(p) => crate::rig::guess_up_axis(&clip.skeleton, p),
                     None => clip.skeleton.up,
                 },
             };

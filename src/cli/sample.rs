@@ -1,6 +1,6 @@
 //! `primo sample`: regenerate the bundled synthetic clarinet recording.
 
-use crate::recordings::synthetic::generate_clarinet;
+use crate::sample::generate_clarinet;
 use clap::Args;
 use std::path::PathBuf;
 

@@ -217,7 +217,7 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
     };
     let up: UpAxis = match &recording {
         Some(r) => r.up,
-        None => bvh::guess_up_axis(&clip.skeleton, &clip.postures[0]),
+        None => crate::rig::guess_up_axis(&clip.skeleton, &clip.postures[0]),
     };
     let support_joints = if args.support.is_empty() {
         viewer::recorded::default_support_joints(&clip.skeleton)

@@ -65,8 +65,7 @@
 //! (a POSITION record has no check beyond its phasing bits); the counters show when that happens.
 
 use super::{DeviceStats, StreamDecoder, MAX_QUEUED_FRAMES};
-use crate::frame::SensorFrame;
-use crate::recordings::Sample;
+use crate::frame::{Sample, SensorFrame};
 use glam::{DQuat, DVec3, EulerRot};
 use std::collections::VecDeque;
 use std::sync::Arc;

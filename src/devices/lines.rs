@@ -28,8 +28,7 @@
 //! so a recording played through this protocol arrives bit-exact.
 
 use super::{DeviceStats, FrameBuilder, StreamDecoder};
-use crate::frame::SensorFrame;
-use crate::recordings::Sample;
+use crate::frame::{Sample, SensorFrame};
 use glam::{DQuat, DVec3};
 use std::fmt::Write as _;
 use std::sync::Arc;

@@ -30,8 +30,8 @@
 //! The other direction, playing a recording out as a live device for tests and demonstrations, is
 //! [`emulate`]; sending solved postures out over OSC is [`crate::sinks::osc::OscOut`].
 
-use crate::frame::SensorFrame;
-use crate::recordings::{RecordingError, Sample};
+use crate::frame::{Sample, SensorFrame};
+use crate::recordings::RecordingError;
 use glam::{DMat3, DQuat, DVec3};
 use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;

@@ -21,8 +21,7 @@
 //! hostile packet cannot exhaust the stack.
 
 use super::{parse_names, Device, DeviceError, DeviceStats, FrameBuilder, Uri};
-use crate::frame::SensorFrame;
-use crate::recordings::Sample;
+use crate::frame::{Sample, SensorFrame};
 use glam::{DQuat, DVec3};
 use rosc::{OscBundle, OscMessage, OscPacket, OscTime, OscType};
 use std::io::ErrorKind;

@@ -11,10 +11,12 @@
 //! tested on synthetic data, independently of the solver.
 
 use crate::filter::{FilterConfig, FilterSpec};
+use crate::frame::Sample;
 use crate::frame::SensorFrame;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
-use crate::recordings::{bvh::guess_up_axis, MotionClip, Recording, Sample};
+use crate::recordings::{MotionClip, Recording};
+use crate::rig::guess_up_axis;
 use crate::script::Recipe;
 use crate::session::{Mode, Session, SessionOptions};
 use crate::skeleton::{aliases::apply_builtin_aliases, Skeleton, UpAxis};

@@ -20,6 +20,7 @@
 //! anatomical ranges). So the free root is always a ball joint, and so is every joint of a skeleton
 //! imported without limits.
 
+use crate::posture::Posture;
 use crate::skeleton::{DofKind, Joint, Skeleton};
 use glam::{DMat3, DQuat, DVec3};
 use std::f64::consts::{PI, TAU};
@@ -194,6 +195,18 @@ pub fn integrate(skeleton: &Skeleton, q: &mut [f64], dq: &[f64]) {
                 q[i..i + 3].copy_from_slice(&v);
             }
         }
+    }
+}
+
+/// Stepping a posture is defined by the ball joints, so the method lives here: [`crate::posture`]
+/// sits below the kinematics and knows no joint structure.
+impl Posture {
+    /// Applies a step in the solver's increments
+    /// ([`crate::kinematics::Coordinates::Increments`]): `q + dq` on every dof except the rotations
+    /// of ball joints, which turn by the local rotation vector `dq` and are read back as the Euler
+    /// angles nearest their previous values (see [`crate::kinematics::ball`]).
+    pub fn integrate_on(&mut self, skeleton: &Skeleton, dq: &[f64]) {
+        integrate(skeleton, &mut self.q, dq);
     }
 }
 

@@ -86,9 +86,9 @@
 //! assert_eq!(read_amc_str(amc, skeleton, 0.01, Path::new("leg.amc")).unwrap(), postures);
 //! ```
 
-use super::bvh::{assign_length_masses, guess_up_axis, DEFAULT_BODY_MASS_KG};
 use super::{Location, MotionClip, RecordingError};
 use crate::posture::Posture;
+use crate::rig::{assign_length_masses, guess_up_axis, DEFAULT_BODY_MASS_KG};
 use crate::skeleton::{Dof, DofKind, JointSpec, Skeleton, UpAxis};
 use glam::{DQuat, DVec3};
 use std::collections::{HashMap, HashSet};
@@ -679,7 +679,7 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
     }
     // Neutral pose by posing (the ASF has no frames), helper locks, humanoid limits where the file
     // gives none; this also sets `up` to the neutral pose's up axis.
-    crate::skeleton::neutral::apply_import_policy(&mut skeleton, &[]);
+    crate::rig::neutral::apply_import_policy(&mut skeleton, &[]);
     Ok(AsfSkeleton { skeleton, units_m, angles_in_degrees: degrees, layout })
 }
 

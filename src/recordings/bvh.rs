@@ -54,14 +54,14 @@
 //! # What the reader adds
 //!
 //! - **Up axis.** BVH does not say which axis is up. [`Skeleton::up`] is the up axis of the rest pose,
-//!   and [`guess_up_axis`] finds it there (every channel zero): the axis along which the first joint
+//!   and [`crate::rig::guess_up_axis`] finds it there (every channel zero): the axis along which the first joint
 //!   whose name contains `head` (else `neck`, `skull`, `spine`, `chest`) lies from the root; with no
 //!   such joint, Y. This gives Y for the CMU skeleton and Z for the game rig of the test data. The
 //!   world frame of the *motion* can differ: the game rig's root channels carry a constant -90 degree
 //!   `Xrotation`, so its frames stand up along Y (hips at y = 1.05 m, walking along +Z). Call
-//!   [`guess_up_axis`] with a frame (`clip.postures[0]`) for the up axis of the recorded world.
+//!   [`crate::rig::guess_up_axis`] with a frame (`clip.postures[0]`) for the up axis of the recorded world.
 //! - **Masses** are an approximation for the centre-of-mass task, not anthropometry:
-//!   [`DEFAULT_BODY_MASS_KG`] (75 kg) is shared among the segments in proportion to their length (a
+//!   [`crate::rig::DEFAULT_BODY_MASS_KG`] (75 kg) is shared among the segments in proportion to their length (a
 //!   joint's segment reaches to its farthest child), with each segment's centre of mass at the middle of
 //!   the bone (the length-weighted mean of its children's midpoints). Leaf joints weigh nothing.
 //!
@@ -129,6 +129,7 @@
 use super::{Location, MotionClip, RecordingError};
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
+use crate::rig::{assign_length_masses, guess_up_axis, DEFAULT_BODY_MASS_KG};
 use crate::skeleton::{Dof, DofKind, JointSpec, Skeleton, UpAxis};
 use glam::{DMat3, DVec3};
 use std::collections::HashSet;
@@ -137,9 +138,6 @@ use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// Body mass shared among the segments of an imported skeleton (see the module docs).
-pub const DEFAULT_BODY_MASS_KG: f64 = 75.0;
 
 /// The longest wall-clock time a row accepted by [`BvhWriter::write_frame`] waits before it is in the
 /// file (with the frame count patched): what a `kill -9` can lose at most, given a next frame (see
@@ -569,65 +567,8 @@ pub fn read_bvh_str(text: &str, units_m: f64, path: &Path) -> Result<MotionClip,
     skeleton.up = guess_up_axis(&skeleton, &Posture { q: vec![0.0; n_dofs] });
     // Neutral pose (from a calibration first frame or by posing), helper locks, mapped limits; this
     // also sets `up` to the neutral pose's up axis.
-    crate::skeleton::neutral::apply_import_policy(&mut skeleton, &postures);
+    crate::rig::neutral::apply_import_policy(&mut skeleton, &postures);
     Ok(MotionClip { skeleton, postures, rate_hz })
-}
-
-/// Guesses the up axis of a skeleton in one posture (the readers use the rest pose, all values zero):
-/// the axis along which the first joint whose name contains `head` (else `neck`, `skull`, `spine`,
-/// `chest`) lies from the root; Y when there is no such joint or it sits at the root. Only the axis is
-/// returned, never its sign.
-pub fn guess_up_axis(skeleton: &Skeleton, posture: &Posture) -> UpAxis {
-    let mut fk = FkBuffer::new(skeleton);
-    forward_kinematics(skeleton, posture, &mut fk);
-    let root = fk.joint_position(0);
-    for key in ["head", "neck", "skull", "spine", "chest"] {
-        let found = skeleton.joints().iter().position(|j| j.name.to_lowercase().contains(key));
-        if let Some(j) = found {
-            let d = fk.joint_position(j) - root;
-            let a = d.abs();
-            if !a.is_finite() || a.max_element() < 1e-9 {
-                continue;
-            }
-            return if a.x >= a.y && a.x >= a.z {
-                UpAxis::X
-            } else if a.y >= a.z {
-                UpAxis::Y
-            } else {
-                UpAxis::Z
-            };
-        }
-    }
-    UpAxis::Y
-}
-
-/// Gives every joint a share of `body_mass_kg` proportional to the length of its segment (its farthest
-/// child's offset) and puts the segment's centre of mass at the length-weighted mean of its children's
-/// midpoints. `parents[k]` is the index (into `specs`) of the parent of `specs[k]`.
-pub(crate) fn assign_length_masses(specs: &mut [JointSpec], parents: &[Option<usize>], body_mass_kg: f64) {
-    let n = specs.len();
-    let mut reach = vec![0.0f64; n];
-    let mut moment = vec![DVec3::ZERO; n];
-    let mut weight = vec![0.0f64; n];
-    for (k, spec) in specs.iter().enumerate() {
-        if let Some(p) = parents.get(k).copied().flatten().filter(|&p| p < n) {
-            let o = spec.offset_m;
-            let len = o.length();
-            reach[p] = reach[p].max(len);
-            moment[p] += o * 0.5 * len;
-            weight[p] += len;
-        }
-    }
-    let total: f64 = reach.iter().sum();
-    for k in 0..n {
-        let (mass, com) = if total > 0.0 && weight[k] > 0.0 {
-            (body_mass_kg * reach[k] / total, moment[k] / weight[k])
-        } else {
-            (0.0, DVec3::ZERO)
-        };
-        specs[k].mass_kg = mass;
-        specs[k].com_local_m = com;
-    }
 }
 
 // ---------------------------------------------------------------------------------------------

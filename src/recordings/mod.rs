@@ -1,5 +1,6 @@
 //! Recordings: marker (sensor) data and motion clips, read from and written to the file formats of
-//! the field. This module knows nothing of the solver.
+//! the field. This module knows nothing of the solver (the bundled sample, which is made by solving,
+//! is [`crate::sample`]).
 //!
 //! A [`Recording`] holds named sensors by frames. Every sample has a position and optionally an
 //! orientation, and a validity flag: occlusions are normal in optical capture (C3D marks them with a
@@ -10,35 +11,36 @@
 //!
 //! A [`MotionClip`] is a skeleton with one posture per frame (BVH, ASF/AMC), usable as ground truth.
 
+use crate::frame::SensorFrame;
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
-use glam::{DQuat, DVec3};
+use glam::DVec3;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use thiserror::Error;
 
 pub mod asf;
 pub mod bvh;
 pub mod c3d;
 pub mod csv;
-pub mod synthetic;
 pub mod trc;
 
-/// One sensor sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sample {
-    /// Position in metres, in the recording's frame.
-    pub position: DVec3,
-    /// Orientation (world from sensor), for sensors that measure one (IMUs, trackers).
-    pub orientation: Option<DQuat>,
-    /// False when the sensor was not seen in this frame (the position is then meaningless).
-    pub valid: bool,
-}
+/// One sensor sample; it belongs to [`crate::frame`] (devices produce it too) and is named here as
+/// well because every reader and writer of this module speaks in samples.
+pub use crate::frame::Sample;
 
-impl Sample {
-    pub const MISSING: Sample = Sample { position: DVec3::ZERO, orientation: None, valid: false };
-    pub fn at(position: DVec3) -> Self {
-        Sample { position, orientation: None, valid: true }
+/// Reading a recording frame by frame is the recording's business, so this constructor lives here
+/// rather than in [`crate::frame`], which sits below the recordings.
+impl SensorFrame {
+    /// Frame `frame` of a recording.
+    pub fn from_recording(recording: &Recording, names: &Arc<[String]>, frame: usize) -> Self {
+        SensorFrame {
+            index: frame as u64,
+            time_s: recording.time_s(frame),
+            names: names.clone(),
+            samples: recording.frame(frame).to_vec(),
+        }
     }
 }
 

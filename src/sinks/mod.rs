@@ -275,7 +275,7 @@ impl ReportJson {
 }
 
 /// The world's up axis as the session set it up: the session turns the root so that the skeleton's
-/// up axis points along the world's ([`crate::session::align_up`]), so the root's rotation since the
+/// up axis points along the world's ([`crate::solver::align_up`]), so the root's rotation since the
 /// rest pose carries `skeleton.up` to the world's up, give or take the performer's lean, which snapping
 /// to the nearest axis removes. Used when the sink was not told the axis.
 fn inferred_up(skeleton: &Skeleton, fk: &FkBuffer) -> UpAxis {

@@ -33,9 +33,6 @@
 pub mod aliases;
 pub mod automap;
 pub mod file;
-pub mod helpers;
-pub mod limits;
-pub mod neutral;
 
 use glam::{DQuat, DVec3};
 use std::collections::HashMap;
@@ -237,9 +234,9 @@ pub enum NeutralOrigin {
     /// Given by a skeleton file.
     File,
     /// Derived on import from a calibration frame of the clip (0-based frame index and what it was:
-    /// "T-pose" or "A-pose"), then re-posed (see [`neutral`]).
+    /// "T-pose" or "A-pose"), then re-posed (see [`crate::rig::neutral`]).
     CalibrationFrame { frame: usize, kind: &'static str },
-    /// Derived on import by posing the skeleton's alias-mapped chains (see [`neutral`]).
+    /// Derived on import by posing the skeleton's alias-mapped chains (see [`crate::rig::neutral`]).
     Posed,
 }
 

@@ -75,7 +75,7 @@
 //! hierarchy with its clamped set.
 
 use super::linalg;
-use super::stack::TaskStack;
+use crate::tasks::TaskStack;
 
 /// How a level's pseudo-inverse is damped near singularities.
 ///

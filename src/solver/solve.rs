@@ -8,11 +8,11 @@
 //! whenever the task set grows; the iteration loop itself does not allocate.
 
 use super::priority::{Damping, PrioritySolver, StepParams};
-use super::stack::TaskStack;
 use crate::kinematics::ball::{self, BallDofs};
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
+use crate::tasks::TaskStack;
 use crate::tasks::{self, TaskHandle, TaskKind, TaskScratch, TaskSet};
 use std::time::Instant;
 

@@ -31,12 +31,14 @@
 //! ```
 
 pub mod points;
+pub mod stack;
 pub mod support;
 pub mod upright;
 
+pub use stack::TaskStack;
+
 use crate::kinematics::{self, ball, Coordinates, FkBuffer};
 use crate::skeleton::{Skeleton, UpAxis};
-use crate::solver::TaskStack;
 use glam::{DQuat, DVec3};
 use slotmap::{new_key_type, SlotMap};
 

@@ -23,7 +23,7 @@
 //! - a joint with rotations whose parent is the pelvis (`humanoid_root`) and whose offset from it is
 //!   under a centimetre is a duplicate pelvis.
 
-use super::Skeleton;
+use crate::skeleton::{DofKind, Skeleton};
 
 /// Name parts of helper bones (lower case).
 pub const HELPER_TOKENS: &[&str] =
@@ -76,7 +76,7 @@ pub fn helper_reason(skeleton: &Skeleton, joint: usize) -> Option<String> {
         }
     }
     let pelvis = skeleton.joint_index("humanoid_root")?;
-    let rotates = j.dofs.iter().any(|d| d.kind == super::DofKind::Rotation);
+    let rotates = j.dofs.iter().any(|d| d.kind == DofKind::Rotation);
     if j.parent == Some(pelvis) && rotates && j.offset_m.length() < 0.01 {
         return Some("duplicate pelvis (under 1 cm from humanoid_root)".into());
     }

@@ -1,5 +1,9 @@
 //! The linearised task stack handed to the priority solver each iteration.
 //!
+//! It lives with the tasks, which write it ([`super::linearize`]); the solver only reads it. The
+//! solver already depends on the task set (it iterates over it), so owning the stack there would
+//! make the two modules import each other.
+//!
 //! Tasks write their Jacobian rows and desired error steps here, level by level, highest priority
 //! first. Rows are already multiplied by the square root of the task's weight (so that within a level
 //! the least-squares solution minimises `sum w_k |J_k dq - dx_k|^2`), and the error step is already

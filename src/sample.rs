@@ -23,9 +23,10 @@
 //! postures are returned, so tests can measure reconstruction error against them; generation is
 //! sequential and deterministic, so any prefix of the 90 s can be regenerated exactly.
 
-use super::{Recording, Sample};
+use crate::frame::Sample;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
+use crate::recordings::Recording;
 use crate::skeleton::Skeleton;
 use crate::solver::{SolveReport, Solver, SolverParams};
 use crate::tasks::{Recruiting, Task, TaskHandle, TaskKind, TaskSet};

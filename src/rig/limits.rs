@@ -29,9 +29,10 @@
 //! Mapped joints: the hips, knees, clavicles (`l_sternoclavicular`), shoulders, elbows, the spine
 //! (`vl5`, `vt10`), the neck (`vc7`) and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
 
-use super::{file::parse_skeleton_ron, neutral::body_axes, DofKind, LimitSource, Skeleton};
+use super::neutral::body_axes;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
+use crate::skeleton::{file::parse_skeleton_ron, DofKind, LimitSource, Skeleton};
 use glam::DVec3;
 
 /// The default humanoid, whose ranges are mapped.

@@ -30,9 +30,10 @@
 //! Helper bones are then locked ([`super::helpers`]) and anatomical limits mapped
 //! ([`super::limits`]), both in terms of this neutral pose.
 
-use super::{aliases, helpers, limits, NeutralOrigin, Skeleton, UpAxis};
+use super::{helpers, limits};
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
+use crate::skeleton::{aliases, DofKind, NeutralOrigin, Skeleton, UpAxis};
 use glam::{DMat3, DVec3};
 
 /// What [`apply_import_policy`] did.
@@ -229,7 +230,7 @@ fn point_bone(
     swing: DVec3,
 ) {
     let dofs: Vec<usize> =
-        skeleton.dof_range(joint).filter(|&i| skeleton.dof(i).kind == super::DofKind::Rotation).take(3).collect();
+        skeleton.dof_range(joint).filter(|&i| skeleton.dof(i).kind == DofKind::Rotation).take(3).collect();
     if dofs.is_empty() {
         return;
     }
