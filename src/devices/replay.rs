@@ -7,9 +7,9 @@
 //! so it never skips data (a consumer that is late gets the frames back to back until it catches up).
 //!
 //! The wait for a frame sleeps, then spins for its last `spin` microseconds (default
-//! [`DEFAULT_SPIN_US`]), because a plain sleep wakes late: on the development machine (a virtual
-//! machine) a 500 µs `thread::sleep` overslept by 137 µs at the median and 1.1 ms at the 99th
-//! percentile, while a 50 µs one overslept by 5 µs. Spinning the whole wait (the default at 1000 Hz)
+//! [`DEFAULT_SPIN_US`]), because a plain sleep wakes late, by up to about a millisecond on a busy or
+//! virtual machine, while a short one is close to exact (figures in `docs/devices.md`). Spinning the
+//! whole wait (the default at 1000 Hz)
 //! also keeps the core and its caches awake between frames, as a dedicated real-time core would.
 //!
 //! `time_s` is the recording's own time (continuing to grow across loops), the stream index counts
@@ -23,8 +23,8 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Default length of the spinning end of each wait, microseconds: a sleep's wake-up delay reached
-/// 1.1 ms at the 99th percentile on the development machine, so the last millisecond spins. That is
+/// Default length of the spinning end of each wait, microseconds: about the worst wake-up delay of a
+/// sleep (see the module docs), so the last millisecond spins. That is
 /// a tenth of a core at 100 Hz and the whole core at 1000 Hz, where the replay then stands in for a
 /// device read by a core dedicated to the session.
 pub const DEFAULT_SPIN_US: u64 = 1000;

@@ -805,7 +805,7 @@ pub fn symmetric_eigen(a: &mut [f64], m: usize, vectors: Option<&mut [f64]>, val
         return jacobi_eigen(a, m, vectors, values);
     }
     // The subdiagonal's scratch: a small array for the usual level sizes, so that the common call
-    // does not clear 4 KiB of stack (that memset was a tenth of a 12 x 12 decomposition).
+    // does not clear 4 KiB of stack, a cost comparable to the decomposition of a small level.
     if m <= QL_SMALL {
         let mut e_store = [0.0f64; QL_SMALL];
         symmetric_eigen_ql(a, m, vectors, values, &mut e_store[..m], finite)
@@ -872,7 +872,8 @@ const SMALL_TRIDIAGONAL: usize = 16;
 
 /// `a . b` over `W` lanes with four partial sums (one four-lane accumulator), in a fixed order.
 /// [`dot`] computes the same sum for slices, but through its run-time SIMD dispatch and remainder
-/// loop: with it, a 12 x 12 [`symmetric_eigen`] took 2.9 to 3.2 us against 2.8 to 3.0 us.
+/// loop; with the lane count a compile-time constant the compiler unrolls this one completely, which
+/// matters inside the small eigen solver's inner loops (see `docs/solver.md`).
 #[inline(always)]
 fn dot_lanes<const W: usize>(a: &[f64; W], b: &[f64; W]) -> f64 {
     let mut s = [0.0f64; 4];
@@ -890,8 +891,8 @@ fn dot_lanes<const W: usize>(a: &[f64; W], b: &[f64; W]) -> f64 {
 ///
 /// EISPACK's `tred2` walks triangular rows of every length from 1 to `m - 1`, one scalar chain
 /// each. Here every row operation runs over all `W` lanes (entries outside the active block are
-/// zero, or masked), so the compiler vectorises it with a fixed trip count and no remainder: on the
-/// bench's 12 x 12 Gram matrices this takes 0.8 us against 1.3 us. Row `k`'s reflection
+/// zero, or masked), so the compiler vectorises it with a fixed trip count and no remainder, which
+/// outweighs the wasted lanes at the sizes of a level (see `docs/solver.md`). Row `k`'s reflection
 /// `H = I - beta v v^T` takes `x = A[k][..k]` to `alpha e_(k-1)` (`alpha = -sign(x_(k-1)) |x|`,
 /// `v = x - alpha e_(k-1)`, `beta = 1 / (|x|^2 + |x_(k-1)| |x|)`), and the active block becomes
 /// `A - v q^T - q v^T` with `p = beta A v` and `q = p - (beta / 2) (p . v) v` (Golub & Van Loan,

@@ -216,10 +216,11 @@ pub struct StepInfo {
 /// basis can grow like `sum_i |a_i| e_i / nu` (`e_i` the rows' error bounds): about a condition
 /// number, `|Jt|_F / sigma_k`. The solver carries that factor through its Gram-Schmidt coefficients
 /// and, above this bound, spends a pass against the whole basis (`2 r n` multiply-adds) on the
-/// vector. Below it the loss of orthogonality stays within a few hundred ulps (around `1e-13`), a
-/// thousand times below what the projector tests allow (`|P^2 - P| <= 1e-12` is met with a factor
-/// 10 to spare; a bound of 1000 measured `3.5e-12` on one case). The bound used to be 32; 256 keeps
-/// most of the eigen path's small-singular-value directions of the clarinet set from a full pass.
+/// vector. The bound trades accuracy for work: it must stay small enough that the loss of
+/// orthogonality remains within a few hundred ulps, well inside the `|P^2 - P| <= 1e-12` that the
+/// projector tests demand, and large enough that the eigen path's small-singular-value directions
+/// (common on the clarinet set) rarely pay for a full pass. The figures behind 256 are in
+/// `docs/solver.md`.
 pub const REORTHOGONALIZE_ABOVE: f64 = 256.0;
 
 /// Rounding noise of a restricted Jacobian, relative to `n * |J S|_F`: singular values at or below it

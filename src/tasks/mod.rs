@@ -448,9 +448,9 @@ impl TaskSet {
 /// mass on the nearest edge's line instead of letting it go.
 ///
 /// An inequality that writes no rows while satisfied lets the lower levels push the centre of mass
-/// straight out again at the next iteration, and the solve alternates between the two (measured on
-/// the clarinet recipe at 1000 Hz with the knee marker occluded: balance 0 and 4.4 mm outside on
-/// alternate iterations, 20 iterations per frame without settling). Holding the constraint active on
+/// straight out again at the next iteration, and the solve alternates between the two without
+/// settling (it does on the clarinet recipe when the knee marker is occluded; `docs/solver.md`
+/// gives the figures). Holding the constraint active on
 /// its boundary, the way an active set keeps a bound that is reached, stops that; the band only needs
 /// to catch the point where the pull back inside left it, so it is kept thin.
 pub const SUPPORT_HOLD_BAND_M: f64 = 0.001;
