@@ -20,7 +20,6 @@
 
 pub mod bench;
 pub mod calibrate;
-pub mod cli;
 pub mod devices;
 pub mod eval;
 pub mod filter;

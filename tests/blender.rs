@@ -27,7 +27,7 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn humanoid() -> Skeleton {
-    primo::cli::load_skeleton(None, None).unwrap()
+    primo::recordings::skeleton_files::load_skeleton(None, None).unwrap()
 }
 
 fn fk_of(s: &Skeleton, p: &Posture) -> FkBuffer {

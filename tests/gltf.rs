@@ -143,7 +143,7 @@ fn check_against_fk(s: &Skeleton, postures: &[Posture], rate_hz: f64, up: UpAxis
 
 #[test]
 fn gltf_nodes_follow_forward_kinematics_on_the_humanoid() {
-    let s = primo::cli::load_skeleton(None, None).unwrap();
+    let s = primo::recordings::skeleton_files::load_skeleton(None, None).unwrap();
     let postures: Vec<Posture> = (0..90)
         .map(|k| Posture {
             q: (0..s.dof_count())
@@ -184,7 +184,7 @@ fn gltf_nodes_follow_forward_kinematics_on_a_cmu_clip() {
 
 #[test]
 fn an_empty_clip_is_a_rest_pose_without_animation() {
-    let s = primo::cli::load_skeleton(None, None).unwrap();
+    let s = primo::recordings::skeleton_files::load_skeleton(None, None).unwrap();
     let (root, _) = split_glb(&glb_bytes(&s, &[], 60.0, UpAxis::Z).unwrap());
     assert!(root.animations.is_empty());
     assert_eq!(root.nodes.len(), s.joint_count() + 1); // the joints and the body

@@ -24,6 +24,7 @@ pub mod asf;
 pub mod bvh;
 pub mod c3d;
 pub mod csv;
+pub mod skeleton_files;
 pub mod trc;
 
 /// One sensor sample; it belongs to [`crate::frame`] (devices produce it too) and is named here as

@@ -1017,7 +1017,7 @@ impl Host {
     // ----- declarations -------------------------------------------------------------------------
 
     /// `lock(joint)` / `unlock(joint)`: overrides the skeleton's default lock of one joint (see
-    /// [`crate::skeleton::helpers`]); the last call for a joint wins.
+    /// [`crate::rig::helpers`]); the last call for a joint wins.
     pub fn set_lock(&mut self, a: &Args, locked: bool) -> HostResult {
         let j = self.joint(a.func, a.str(0)?)?;
         if self.skeleton.joint(j).dofs.is_empty() {

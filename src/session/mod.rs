@@ -8,6 +8,8 @@
 //! the posture and the solve report to every sink. A recipe error never stops the session: the error
 //! is kept for display, the last good goals stay, and the frame is solved.
 
+pub mod trial;
+
 use crate::filter::{FilterConfig, OneEuroBank};
 use crate::frame::SensorFrame;
 use crate::posture::Posture;

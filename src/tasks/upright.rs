@@ -27,7 +27,7 @@ const ALIGNED: f64 = 1e-12;
 /// The axis of `joint`'s frame that points along the skeleton's up in its neutral standing pose: the
 /// default axis of an upright constraint, the one a standing subject keeps vertical. The neutral
 /// pose, not the zero pose, because on rigs exported from animation tools the zero pose may have the
-/// limbs, or the whole body, pointing elsewhere (see `skeleton::neutral`).
+/// limbs, or the whole body, pointing elsewhere (see `rig::neutral`).
 pub fn default_local_axis(skeleton: &Skeleton, joint: usize) -> DVec3 {
     let mut fk = FkBuffer::new(skeleton);
     forward_kinematics(skeleton, &Posture::neutral(skeleton), &mut fk);
