@@ -35,10 +35,10 @@
 //! `--aliases` file (see [`super::aliases`]); a table entry naming no joint is an error.
 //!
 //! Two optional joint fields describe the skeleton's neutral standing pose (see
-//! [`super::neutral`]): `neutral: [...]`, the joint's values in that pose, one per degree of freedom
+//! [`crate::rig::neutral`]): `neutral: [...]`, the joint's values in that pose, one per degree of freedom
 //! in the order of `dofs` (degrees for rotations, metres for translations; absent: zeros), and
 //! `locked: true`, which freezes the joint there unless a recipe calls `unlock` (helper bones, see
-//! [`super::helpers`]). A skeleton whose zero pose is its standing pose (the default humanoid) needs
+//! [`crate::rig::helpers`]). A skeleton whose zero pose is its standing pose (the default humanoid) needs
 //! neither. [`skeleton_to_ron`] (behind `primo calibrate --out`) writes both, so an imported rig's derived
 //! neutral pose and locks survive a round trip through RON.
 

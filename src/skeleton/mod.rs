@@ -55,7 +55,7 @@ pub enum LimitSource {
     Given,
     /// The `limits` of an ASF file.
     Asf,
-    /// The default humanoid's anatomical range, mapped onto this joint (see [`limits`]).
+    /// The default humanoid's anatomical range, mapped onto this joint (see [`crate::rig::limits`]).
     Humanoid,
 }
 
