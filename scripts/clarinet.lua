@@ -31,6 +31,10 @@ p.position("r_shoulder", { name = "shoulder", priority = 4, offset = offset(0.0,
 p.position("r_hip", { name = "hip", priority = 4, offset = offset(0.06, 0.0, 0.0), goal = p.sensor("RHIP"), ramp = 0.2, tolerance = 0.002 })
 p.position("r_knee", { name = "knee", priority = 4, offset = offset(0.05, 0.0, 0.0), goal = p.sensor("RKNE"), ramp = 0.2, tolerance = 0.002 })
 
+-- Optional: with a pose prior of playing motion (primo run --prior FILE, docs/prior.md), uncomment
+-- to fill the unsensed left side from it, below every marker:
+-- p.prior({})
+
 -- Below all: the playing posture.
 if humanoid then
   p.posture({

@@ -54,6 +54,10 @@ position("r_shoulder", #{ name: "shoulder", priority: 4, offset: shoulder_offset
 position("r_hip", #{ name: "hip", priority: 4, offset: hip_offset, goal: sensor("RHIP"), ramp: 0.2, tolerance: 0.002 });
 position("r_knee", #{ name: "knee", priority: 4, offset: knee_offset, goal: sensor("RKNE"), ramp: 0.2, tolerance: 0.002 });
 
+// Optional: with a pose prior of playing motion (primo run --prior FILE, docs/prior.md), uncomment
+// to fill the unsensed left side from it, below every marker:
+// prior(#{});
+
 // Below all: the playing posture. Signs of the humanoid: +x rotation swings a hanging segment
 // forward, knee flexion is negative, +y rotation swings to the performer's left.
 if humanoid {

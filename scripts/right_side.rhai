@@ -17,4 +17,8 @@ position("r_shoulder", #{ name: "shoulder", priority: 2, goal: sensor("rsho"), t
 position("r_knee", #{ name: "knee", priority: 2, goal: sensor("rkne"), tolerance: 0.002 });
 position("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolerance: 0.002 });
 
+// With a pose prior (primo run/eval --prior FILE; see docs/prior.md), what the trackers leave free
+// comes from real motion, on levels below every sensor. Without --prior this line does nothing.
+prior(#{});
+
 posture("neutral", 0.05);

@@ -29,4 +29,8 @@ pose("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolerance:
 pose("l_wrist", #{ name: "lhand", priority: 4, goal: sensor("lhand"), tolerance: 0.002 });
 pose("r_wrist", #{ name: "rhand", priority: 4, goal: sensor("rhand"), tolerance: 0.002 });
 
+// With a pose prior (primo run/eval --prior FILE; see docs/prior.md), what the trackers leave free
+// comes from real motion, on levels below every sensor. Without --prior this line does nothing.
+prior(#{});
+
 posture("neutral", 0.05);

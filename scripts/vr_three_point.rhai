@@ -21,8 +21,8 @@ pose("l_wrist", #{ name: "lhand", priority: 2, goal: sensor("lhand"), tolerance:
 pose("r_wrist", #{ name: "rhand", priority: 2, goal: sensor("rhand"), tolerance: 0.002 });
 
 // With a pose prior (primo run/eval --prior FILE; see docs/prior.md), what the trackers leave free
-// comes from real motion instead: feet the prior finds planted are held at level 3 and its predicted
-// posture is aimed at on level 4, both below every tracker. Without --prior this line does nothing.
-prior(#{ priority: 3 });
+// comes from real motion instead, on levels below every tracker: the body root placed at level 3 and
+// every joint attracted to the predicted posture. Without --prior this line does nothing.
+prior(#{});
 
 posture("neutral", 0.05);

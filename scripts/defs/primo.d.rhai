@@ -181,6 +181,13 @@ fn unlock(joint: String) -> ();
 /// - options: mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us
 fn solver(options: Map) -> ();
 
+/// Fills what no sensor decides from a pose prior learned from real motion (primo run/eval --prior FILE): planted feet held at level priority, the predicted posture as joint targets at priority + 1 (priority without contacts). Place it below every sensor constraint. Without --prior the recipe runs as if the call were absent (one warning). See docs/prior.md.
+fn prior() -> ();
+
+/// Fills what no sensor decides from a pose prior learned from real motion (primo run/eval --prior FILE): planted feet held at level priority, the predicted posture as joint targets at priority + 1 (priority without contacts). Place it below every sensor constraint. Without --prior the recipe runs as if the call were absent (one warning). See docs/prior.md.
+/// - options: priority, weight, model ("knn" or "ridge"), k, smoothing, contacts
+fn prior(options: Map) -> ();
+
 /// Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.
 fn calibrate() -> ();
 

@@ -79,6 +79,16 @@
 ---@field dcutoff? number one_euro: cut-off of the speed estimate, Hz (default 1)
 ---@field cutoff? number lowpass: -3 dB frequency of the zero-phase response, Hz (default 6)
 
+---Options of primo.prior.
+---@class primo.PriorOptions
+---@field priority? integer level of the planted feet; the predicted posture goes one below (default: one below the lowest constraint so far)
+---@field weight? number weight of the predicted posture's constraints (default 1)
+---@field model? "knn"|"ridge" k nearest neighbours (default) or ridge regression
+---@field k? integer knn: neighbours blended (default 8)
+---@field lambda? number ridge: regularisation relative to the features' variance (default 0.001)
+---@field smoothing? number cut-off of the prediction's smoothing, Hz (default 4; 0: none)
+---@field contacts? boolean hold the feet the prior finds planted at level priority (default false: see docs/prior.md)
+
 ---Options of primo.calibrate.
 ---@class primo.CalibrateOptions
 ---@field recording? string calibration trial, relative to the recipe's folder (primo run --calibration wins)
@@ -238,6 +248,10 @@ function primo.unlock(joint) end
 --- Solver settings for this recipe.
 ---@param options primo.SolverOptions mode ("prioritized" or "baseline"), iterations, tolerance, damping, budget_us
 function primo.solver(options) end
+
+--- Fills what no sensor decides from a pose prior learned from real motion (primo run/eval --prior FILE): planted feet held at level priority, the predicted posture as joint targets at priority + 1 (priority without contacts). Place it below every sensor constraint. Without --prior the recipe runs as if the call were absent (one warning). See docs/prior.md.
+---@param options? primo.PriorOptions priority, weight, model ("knn" or "ridge"), k, smoothing, contacts
+function primo.prior(options) end
 
 --- Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.
 ---@param options? primo.CalibrateOptions recording, frames [first, last], scale, offsets, rounds

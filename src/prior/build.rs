@@ -264,7 +264,7 @@ pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, u
     // The clip's motion up (not its skeleton's, which a turning root bone may make another axis) to
     // the target skeleton's up.
     let first = clip.postures.first().ok_or("the clip has no frame")?;
-    let source_up = crate::recordings::bvh::guess_up_axis(&source, first);
+    let source_up = crate::rig::guess_up_axis(&source, first);
     let turn = DQuat::from_rotation_arc(source_up.vector(), target.up.vector());
     let mut tasks = TaskSet::new();
     let handles: Vec<_> = pairs

@@ -263,7 +263,7 @@ pub fn planted(positions_m: &[[DVec3; 2]], up: DVec3, rate_hz: f64) -> Vec<[bool
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::skeleton::limits::default_humanoid;
+    use crate::rig::limits::default_humanoid;
 
     fn layout() -> (Skeleton, FeatureLayout) {
         let sk = default_humanoid().expect("humanoid");

@@ -144,10 +144,8 @@ impl PriorData {
         let d = skeleton.dof_count();
         let mut postures = Vec::with_capacity(clips.iter().map(|(_, p)| p.len() * d).sum());
         let mut infos = Vec::with_capacity(clips.len());
-        let up = clips
-            .first()
-            .and_then(|(_, p)| p.first())
-            .map_or(skeleton.up, |p| crate::recordings::bvh::guess_up_axis(skeleton, p));
+        let up =
+            clips.first().and_then(|(_, p)| p.first()).map_or(skeleton.up, |p| crate::rig::guess_up_axis(skeleton, p));
         for (mut info, ps) in clips {
             info.frames = ps.len();
             for p in &ps {

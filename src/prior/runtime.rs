@@ -33,7 +33,8 @@ use std::time::Instant;
 #[derive(Debug, Clone, PartialEq)]
 pub struct PriorRequest {
     /// Level of the foot contacts; the predicted pose goes one level below (see the module docs).
-    pub priority: u32,
+    /// `None`: one below the lowest constraint of the recipe.
+    pub priority: Option<u32>,
     /// Weight of the predicted pose's constraints.
     pub weight: f64,
     pub model: ModelKind,
@@ -45,18 +46,7 @@ pub struct PriorRequest {
 
 impl Default for PriorRequest {
     fn default() -> Self {
-        PriorRequest { priority: 3, weight: 1.0, model: ModelKind::default(), smoothing_hz: 4.0, contacts: false }
-    }
-}
-
-impl PriorRequest {
-    /// The level of the predicted pose.
-    pub fn pose_priority(&self) -> u32 {
-        if self.contacts {
-            self.priority + 1
-        } else {
-            self.priority
-        }
+        PriorRequest { priority: None, weight: 1.0, model: ModelKind::default(), smoothing_hz: 4.0, contacts: false }
     }
 }
 
@@ -186,7 +176,20 @@ impl PriorRuntime {
             }
         }
         forward_kinematics(skeleton, posture, &mut self.fk);
-        let sensed = self.sensed(tasks, request.priority);
+        let contact_level = match request.priority {
+            Some(p) => p,
+            None => {
+                tasks
+                    .iter()
+                    .filter(|(h, t)| !self.owns(*h) && !matches!(t.kind, TaskKind::Posture { .. }))
+                    .map(|(_, t)| t.priority)
+                    .max()
+                    .unwrap_or(0)
+                    + 1
+            }
+        };
+        let pose_level = if request.contacts { contact_level + 1 } else { contact_level };
+        let sensed = self.sensed(tasks, contact_level);
         if sensed.is_empty() {
             self.clear(tasks);
             return Ok(());
@@ -264,7 +267,6 @@ impl PriorRuntime {
         let y = &self.smoothed;
         let targets = &fitted.targets;
         let layout = &fitted.layout;
-        let pose_level = request.pose_priority();
         // The predicted posture below the body root, as the attraction of the last null space (see
         // the module documentation): values near the current ones where an angle wraps.
         if self.reference.len() != skeleton.dof_count() {
@@ -366,7 +368,7 @@ impl PriorRuntime {
                                 held_m: None,
                             })
                             .with_name(name)
-                            .with_priority(request.priority)
+                            .with_priority(contact_level)
                             .with_tolerance(0.001),
                         ),
                     );
@@ -377,7 +379,7 @@ impl PriorRuntime {
                 }
                 Some(h) => {
                     if let Some(t) = tasks.get_mut(h) {
-                        t.priority = request.priority;
+                        t.priority = contact_level;
                     }
                 }
                 None => {}

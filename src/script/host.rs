@@ -1032,24 +1032,18 @@ impl Host {
     /// prior (if it has one) should do; the last call wins.
     pub fn prior_opts(&mut self, a: &Args) -> HostResult {
         use crate::prior::{ModelKind, PriorRequest};
-        let lowest = self
-            .shadow
-            .iter()
-            .filter(|(_, t)| !matches!(t.kind, crate::tasks::TaskKind::Posture { .. }))
-            .map(|(_, t)| t.priority)
-            .max()
-            .unwrap_or(0);
-        let mut r = PriorRequest { priority: (lowest + 1).min(MAX_PRIORITY as u32 - 1), ..PriorRequest::default() };
+        let mut r = PriorRequest::default();
         let (mut model, mut k, mut lambda) = ("knn".to_string(), 8usize, 1e-3f64);
         {
             for (key, v) in a.map(0)? {
                 let bad = |expected: &str| a.err(format!("option {key} must be {expected}, got {}", v.describe()));
                 match key.as_str() {
                     "priority" => {
-                        r.priority = priority("prior", v)?;
-                        if i64::from(r.priority) >= MAX_PRIORITY {
+                        let p = priority("prior", v)?;
+                        if i64::from(p) >= MAX_PRIORITY {
                             return Err(bad(&format!("below {MAX_PRIORITY} (the posture goes one level lower)")));
                         }
+                        r.priority = Some(p);
                     }
                     "weight" => r.weight = weight("prior", v)?,
                     "model" => match v {

@@ -1,0 +1,238 @@
+//! The pose prior: its file, its refusal of other skeletons, the recipe call, what it buys on motion
+//! it never saw, and that it never breaks a sensor's level. The corpus test reads
+//! `../shared/data/corpus` and skips, with a message, when it is absent.
+
+use glam::DVec3;
+use primo::eval::{self, EvalOptions};
+use primo::prior::file::ClipInfo;
+use primo::prior::{PriorData, PriorRuntime};
+use primo::recordings::MotionClip;
+use primo::rig::limits::default_humanoid;
+use primo::script::{Language, Recipe};
+use primo::skeleton::{DofKind, Skeleton};
+use primo::Posture;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+fn humanoid() -> Skeleton {
+    default_humanoid().expect("the default humanoid")
+}
+
+fn dof(s: &Skeleton, joint: &str, k: usize) -> usize {
+    s.dof_range(s.joint_index(joint).expect(joint)).start + k
+}
+
+/// A squat-and-reach exercise on the humanoid: knees and hips bend and the body lowers while the arms
+/// swing; `phase` shifts it in time (the truth clips below use phases the prior never saw).
+fn exercise(s: &Skeleton, frames: usize, rate_hz: f64, phase: f64) -> Vec<Posture> {
+    let root = s.root();
+    let up = s.up.vector();
+    let lift = s
+        .dof_range(root)
+        .find(|&i| s.dof(i).kind == DofKind::Translation && s.dof(i).axis.dot(up) > 0.9)
+        .expect("a vertical root translation");
+    (0..frames)
+        .map(|f| {
+            let t = f as f64 / rate_hz + phase;
+            let squat = 0.5 - 0.5 * (1.3 * t).cos();
+            let swing = (2.1 * t).sin();
+            let mut p = Posture::neutral(s);
+            p.q[lift] -= 0.25 * squat;
+            for side in ["l", "r"] {
+                p.q[dof(s, &format!("{side}_knee"), 0)] += 1.1 * squat;
+                p.q[dof(s, &format!("{side}_hip"), 0)] -= 0.6 * squat;
+                p.q[dof(s, &format!("{side}_shoulder"), 0)] += 0.7 * swing;
+                p.q[dof(s, &format!("{side}_elbow"), 0)] += 0.4 + 0.3 * swing;
+            }
+            // A motion the skeleton can make: the solver keeps every joint within its limits.
+            p.clamp_to_limits(s);
+            p
+        })
+        .collect()
+}
+
+fn info(name: &str, subject: &str, rate_hz: f64) -> ClipInfo {
+    ClipInfo { name: name.into(), subject: Some(subject.into()), frames: 0, rate_hz, source: "own skeleton".into() }
+}
+
+fn synthetic_prior(s: &Skeleton) -> PriorData {
+    let clips = vec![
+        (info("a.bvh", "01", 60.0), exercise(s, 600, 60.0, 0.0)),
+        (info("b.bvh", "02", 60.0), exercise(s, 600, 60.0, 3.7)),
+    ];
+    PriorData::from_clips(s, clips, "test")
+}
+
+#[test]
+fn the_file_round_trips_and_damage_is_an_error() {
+    let s = humanoid();
+    let data = synthetic_prior(&s);
+    assert_eq!(data.frame_count(), 1200);
+    let dir = std::env::temp_dir().join(format!("primo_prior_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("p.prior");
+    let bytes = data.save(&path).expect("save");
+    assert_eq!(bytes, std::fs::metadata(&path).expect("written").len());
+    let back = PriorData::load(&path).expect("load");
+    assert_eq!(back, data);
+    assert_eq!(back.skeleton().expect("its skeleton").joint_count(), s.joint_count());
+
+    let raw = std::fs::read(&path).expect("read");
+    let truncated = PriorData::from_bytes(&raw[..raw.len() - 3]).expect_err("truncated");
+    assert!(truncated.contains("bytes of postures follow"), "{truncated}");
+    let mut wrong = raw.clone();
+    wrong[0] = b'X';
+    assert!(PriorData::from_bytes(&wrong).expect_err("magic").contains("not a primo prior"));
+    let mut newer = raw.clone();
+    newer[12] = 9;
+    assert!(PriorData::from_bytes(&newer).expect_err("version").contains("version 9"));
+    let mut nan = raw.clone();
+    let at = nan.len() - 4;
+    nan[at..].copy_from_slice(&f32::NAN.to_le_bytes());
+    assert!(PriorData::from_bytes(&nan).expect_err("nan").contains("not a finite number"));
+    let missing = PriorData::load(&dir.join("absent.prior")).expect_err("absent");
+    assert!(missing.to_string().contains("absent.prior"), "{missing}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_prior_for_another_skeleton_is_refused_by_name() {
+    let data = Arc::new(synthetic_prior(&humanoid()));
+    let other = Skeleton::new(vec![
+        primo::skeleton::JointSpec::root("root").with_dofs(primo::skeleton::Dof::free_root()),
+        primo::skeleton::JointSpec::child("arm", "root", DVec3::new(0.0, 0.5, 0.0))
+            .with_dofs(vec![primo::skeleton::Dof::rot_x(None)]),
+    ])
+    .expect("skeleton");
+    let e = PriorRuntime::new(data, &other).err().expect("refused");
+    assert!(e.contains("built for skeleton"), "{e}");
+}
+
+#[test]
+fn leaving_a_subject_out_removes_exactly_its_clips() {
+    let data = synthetic_prior(&humanoid());
+    let rest = data.without_subject("01");
+    assert_eq!(rest.header.clips.len(), 1);
+    assert_eq!(rest.header.clips[0].subject.as_deref(), Some("02"));
+    assert_eq!(rest.frame_count(), 600);
+    assert_eq!(rest.frame(0), data.frame(600));
+}
+
+#[test]
+fn the_recipe_call_is_checked_and_read() {
+    let s = humanoid();
+    let load = |src: &str, lang| Recipe::load_str(src, lang, Path::new("t.rhai"), &s, &[]);
+    let r = load(r#"position("l_wrist", #{ priority: 1 }); prior(#{ model: "ridge", lambda: 0.01 });"#, Language::Rhai)
+        .expect("loads");
+    let p = r.solver_options().prior.clone().expect("prior asked for");
+    assert_eq!(p.priority, None, "default: one below the lowest constraint, resolved by the session");
+    assert_eq!(p.model, primo::prior::ModelKind::Ridge { lambda: 0.01 });
+    let lua = Recipe::load_str("primo.prior({ priority = 4, k = 3 })", Language::Lua, Path::new("t.lua"), &s, &[])
+        .expect("loads");
+    let p = lua.solver_options().prior.clone().expect("prior asked for");
+    assert_eq!((p.priority, p.model), (Some(4), primo::prior::ModelKind::Knn { k: 3 }));
+    let e = load(r#"prior(#{ prioriti: 3 });"#, Language::Rhai).expect_err("typo");
+    assert!(e.to_string().contains("did you mean 'priority'"), "{e}");
+    let e = load(r#"prior(#{ model: "gaussian" });"#, Language::Rhai).expect_err("model");
+    assert!(e.to_string().contains("\"knn\" or \"ridge\""), "{e}");
+}
+
+fn project() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+const VR_SENSORS: &str = "head=skullbase,lhand=l_wrist,rhand=r_wrist";
+
+/// The shipped VR recipe, on an exercise whose phase the prior never saw: the legs, which no tracker
+/// sees, follow the prior; the trackers' levels are met exactly as without it.
+#[test]
+fn the_prior_fills_in_what_the_trackers_leave_free_and_keeps_their_levels() {
+    let s = humanoid();
+    let data = Arc::new(synthetic_prior(&s));
+    let truth = MotionClip { skeleton: s.clone(), postures: exercise(&s, 240, 60.0, 11.3), rate_hz: 60.0 };
+    let recipe = project().join("scripts/vr_three_point.rhai");
+    let dirs = [project().join("scripts")];
+    let base = EvalOptions { sensors: VR_SENSORS.into(), ..EvalOptions::default() };
+    let without = eval::evaluate(&truth, &recipe, &dirs, &base).expect("without").prioritized;
+    let with = eval::evaluate(&truth, &recipe, &dirs, &EvalOptions { prior: Some(data), ..base.clone() })
+        .expect("with")
+        .prioritized;
+    eprintln!(
+        "synthetic squat: MPJPE {:.2} cm without the prior, {:.2} cm with it; jitter {:.0} / {:.0} (truth {:.0})",
+        without.mpjpe_cm, with.mpjpe_cm, without.jitter_solved, with.jitter_solved, with.jitter_truth
+    );
+    assert!(with.mpjpe_cm < 0.5 * without.mpjpe_cm, "{} vs {}", with.mpjpe_cm, without.mpjpe_cm);
+    assert!(with.mpjpe_cm < 2.0, "{}", with.mpjpe_cm);
+    for level in [1, 2] {
+        let w = with.levels.iter().find(|l| l.priority == level).expect("level");
+        assert_eq!(w.within_tolerance, 1.0, "level {level} with the prior: {w:?}");
+        assert!(w.residual_max <= 0.002 + 1e-9, "level {level}: {w:?}");
+    }
+    assert!(with.prior_query_us.is_some());
+
+    // Without --prior the call does nothing: the same postures as the recipe without that line.
+    let text = std::fs::read_to_string(&recipe).expect("recipe");
+    let stripped: String =
+        text.lines().filter(|l| !l.trim_start().starts_with("prior(")).collect::<Vec<_>>().join("\n");
+    assert_ne!(stripped, text, "the shipped recipe calls prior");
+    let dir = std::env::temp_dir().join(format!("primo_prior_recipe_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let plain = dir.join("vr_no_prior.rhai");
+    std::fs::write(&plain, stripped).expect("write");
+    let plain_run = eval::evaluate(&truth, &plain, &dirs, &base).expect("plain").prioritized;
+    assert_eq!(plain_run.mpjpe_cm, without.mpjpe_cm);
+    assert_eq!(plain_run.rotation_deg, without.rotation_deg);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn corpus() -> Option<PathBuf> {
+    let d = project().join("../shared/data/corpus/ccrig");
+    if d.is_dir() {
+        Some(d)
+    } else {
+        eprintln!("skipping: ../shared/data/corpus/ccrig not found");
+        None
+    }
+}
+
+/// Leave-one-subject-out on real motion: a walk of subject 07 scored by a prior of the other
+/// subjects' clips.
+#[test]
+fn a_prior_of_other_subjects_halves_the_error_on_a_real_walk() {
+    let Some(dir) = corpus() else { return };
+    let mut clips: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("corpus")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "bvh"))
+        .collect();
+    clips.sort();
+    let training: Vec<PathBuf> = clips.iter().filter(|p| !p.to_string_lossy().contains("cmu_07_")).cloned().collect();
+    let options = primo::prior::build::BuildOptions { units_m: Some(0.01), ..Default::default() };
+    let data = primo::prior::build::build(&training, &options, &|_, _| {}).expect("build");
+    assert!(data.header.clips.iter().all(|c| c.subject.as_deref() != Some("07")));
+    let truth = primo::recordings::bvh::read_bvh(&dir.join("cmu_07_01_ccrig.bvh"), 0.01).expect("truth");
+    let recipe = project().join("scripts/vr_three_point.rhai");
+    let dirs = [project().join("scripts")];
+    let base = EvalOptions { sensors: VR_SENSORS.into(), ..EvalOptions::default() };
+    let without = eval::evaluate(&truth, &recipe, &dirs, &base).expect("without").prioritized;
+    let with = eval::evaluate(&truth, &recipe, &dirs, &EvalOptions { prior: Some(Arc::new(data)), ..base })
+        .expect("with")
+        .prioritized;
+    eprintln!(
+        "cmu_07_01, vr_three_point: MPJPE {:.2} cm without the prior, {:.2} cm with it (subject 07 left out); \
+         jitter {:.0} vs truth {:.0}; skating {:?} vs {:?} m/s",
+        without.mpjpe_cm,
+        with.mpjpe_cm,
+        with.jitter_solved,
+        with.jitter_truth,
+        without.foot_skating_m_s,
+        with.foot_skating_m_s
+    );
+    assert!(with.mpjpe_cm < 0.5 * without.mpjpe_cm, "{} vs {}", with.mpjpe_cm, without.mpjpe_cm);
+    assert!(with.jitter_solved < 2.0 * with.jitter_truth, "{} vs {}", with.jitter_solved, with.jitter_truth);
+    for level in [1, 2] {
+        let w = with.levels.iter().find(|l| l.priority == level).expect("level");
+        let o = without.levels.iter().find(|l| l.priority == level).expect("level");
+        assert!(w.within_tolerance >= o.within_tolerance - 1e-9, "level {level}: {w:?} vs {o:?}");
+    }
+}
