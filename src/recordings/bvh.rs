@@ -729,7 +729,7 @@ fn sanitize_name(name: &str, index: usize) -> String {
 
 fn push_num(buf: &mut String, v: f64, decimals: usize) {
     let v = if v == 0.0 { 0.0 } else { v }; // no "-0.000"
-    let _ = write!(buf, "{v:.decimals$}");
+    super::decimal::push_fixed(buf, v, decimals);
 }
 
 /// `(a, b, c)` with `R = Rz(a) * Ry(b) * Rx(c)`, radians, `b` in [-90°, 90°].

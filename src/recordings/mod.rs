@@ -24,6 +24,7 @@ pub mod asf;
 pub mod bvh;
 pub mod c3d;
 pub mod csv;
+pub mod decimal;
 pub mod skeleton_files;
 pub mod trc;
 

@@ -18,6 +18,7 @@ pub mod osc;
 
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
+use crate::recordings::decimal::push_fixed;
 use crate::skeleton::{Skeleton, UpAxis};
 use crate::solver::{SolveReport, SolveStatus};
 use crate::tasks::TaskSet;
@@ -111,6 +112,9 @@ pub trait Sink {
     fn describe(&self) -> String;
 }
 
+/// Decimals of the positions CSV (1 µm, and 1 µs for the time).
+const POSITION_DECIMALS: usize = 6;
+
 /// The `--positions OUT.csv` contract: header `frame,time_s,<joint>_x,<joint>_y,<joint>_z,...` for
 /// every joint in skeleton order; world coordinates in metres, in the frame of the input recording.
 pub struct PositionsCsv {
@@ -140,12 +144,15 @@ pub fn csv_name(name: &str) -> String {
 
 impl Sink for PositionsCsv {
     fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
-        use std::fmt::Write as _;
         self.line.clear();
-        let _ = write!(self.line, "{},{:.6}", o.index, o.time_s);
+        self.line.push_str(itoa::Buffer::new().format(o.index));
+        self.line.push(',');
+        push_fixed(&mut self.line, o.time_s, POSITION_DECIMALS);
         for j in 0..o.skeleton.joint_count() {
-            let p = o.fk.joint_position(j);
-            let _ = write!(self.line, ",{:.6},{:.6},{:.6}", p.x, p.y, p.z);
+            for v in o.fk.joint_position(j).to_array() {
+                self.line.push(',');
+                push_fixed(&mut self.line, v, POSITION_DECIMALS);
+            }
         }
         self.line.push('\n');
         self.out.text.extend_from_slice(self.line.as_bytes());
@@ -305,48 +312,80 @@ fn report_point(p: Option<glam::DVec3>) -> Option<[f64; 3]> {
     Some([r(p.x), r(p.y), r(p.z)])
 }
 
+/// One frame line of the report. Fields are in the order `serde_json` gave the `json!` maps these
+/// rows were first written as (sorted keys), so that reports stay byte-identical; serialising the
+/// borrowed row directly saves building a map of owned values for every frame.
+#[derive(serde::Serialize)]
+struct FrameRow<'a> {
+    clamped_dofs: usize,
+    constraints: ConstraintRows<'a>,
+    frame: u64,
+    generation: u64,
+    iterations: usize,
+    status: SolveStatus,
+    time_s: f64,
+    time_us: f64,
+}
+
+/// The constraints of one frame, serialised as they are read from the solve report (no vector).
+struct ConstraintRows<'a> {
+    out: &'a FrameOut<'a>,
+    up: UpAxis,
+}
+
+/// One constraint of a frame line (see [`ReportJson`]); non-finite numbers are written as `null`.
+#[derive(serde::Serialize)]
+struct ConstraintRow<'a> {
+    active: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    effector_m: Option<[f64; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    goal_m: Option<[f64; 3]>,
+    id: u64,
+    kind: Option<&'static str>,
+    level: u32,
+    name: Option<&'a str>,
+    residual: Option<f64>,
+    within_tolerance: bool,
+}
+
+impl serde::Serialize for ConstraintRows<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let o = self.out;
+        serializer.collect_seq(o.report.tasks.iter().map(|t| {
+            let task = o.tasks.get(t.handle);
+            // The same points as the live viewer's frames, at full precision before rounding.
+            let (goal, effector) =
+                task.map(|x| crate::tasks::points::constraint_points(x, o.fk, self.up)).unwrap_or((None, None));
+            ConstraintRow {
+                active: t.active,
+                effector_m: report_point(effector),
+                goal_m: report_point(goal),
+                id: t.handle.to_bits(),
+                kind: task.map(|x| x.kind.kind_name()),
+                level: t.priority,
+                name: task.and_then(|x| x.name.as_deref()),
+                residual: t.residual.is_finite().then_some(t.residual),
+                within_tolerance: t.within_tolerance,
+            }
+        }))
+    }
+}
+
 impl Sink for ReportJson {
     fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
         self.summary.add(o.report);
         let up = *self.up.get_or_insert_with(|| inferred_up(o.skeleton, o.fk));
-        let constraints: Vec<serde_json::Value> = o
-            .report
-            .tasks
-            .iter()
-            .map(|t| {
-                let task = o.tasks.get(t.handle);
-                let mut c = serde_json::json!({
-                    "id": t.handle.to_bits(),
-                    "name": task.and_then(|x| x.name.clone()),
-                    "kind": task.map(|x| x.kind.kind_name()),
-                    "level": t.priority,
-                    "residual": finite_or_null(t.residual),
-                    "active": t.active,
-                    "within_tolerance": t.within_tolerance,
-                });
-                // The same points as the live viewer's frames, at full precision before rounding.
-                let (goal, effector) =
-                    task.map(|x| crate::tasks::points::constraint_points(x, o.fk, up)).unwrap_or((None, None));
-                if let Some(map) = c.as_object_mut() {
-                    for (key, p) in [("goal_m", goal), ("effector_m", effector)] {
-                        if let Some(p) = report_point(p) {
-                            map.insert(key.to_string(), serde_json::json!(p));
-                        }
-                    }
-                }
-                c
-            })
-            .collect();
-        let frame = serde_json::json!({
-            "frame": o.index,
-            "time_s": o.time_s,
-            "status": o.report.status,
-            "iterations": o.report.iterations,
-            "time_us": o.report.time_us,
-            "generation": o.generation,
-            "clamped_dofs": o.report.clamped_dofs.len(),
-            "constraints": constraints,
-        });
+        let frame = FrameRow {
+            clamped_dofs: o.report.clamped_dofs.len(),
+            constraints: ConstraintRows { out: o, up },
+            frame: o.index,
+            generation: o.generation,
+            iterations: o.report.iterations,
+            status: o.report.status,
+            time_s: o.time_s,
+            time_us: o.report.time_us,
+        };
         // The separator goes before each frame but the first, so that every complete line on disk is
         // a frame followed by nothing or by ",": what `close_unfinished_report` expects.
         if !self.first {
@@ -365,14 +404,6 @@ impl Sink for ReportJson {
     }
     fn describe(&self) -> String {
         format!("report           {}", self.out.path.display())
-    }
-}
-
-fn finite_or_null(v: f64) -> serde_json::Value {
-    if v.is_finite() {
-        serde_json::json!(v)
-    } else {
-        serde_json::Value::Null
     }
 }
 
