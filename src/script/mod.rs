@@ -65,6 +65,7 @@
 pub mod api;
 pub mod defs;
 pub mod host;
+mod imports;
 mod lua_host;
 mod rhai_host;
 pub mod watch;
@@ -77,8 +78,9 @@ use crate::skeleton::Skeleton;
 use crate::solver::SolverMode;
 use crate::tasks::{TaskHandle, TaskSet};
 use host::{lock, Host, SensorEvent, SharedHost};
+pub(crate) use imports::ImportPolicy;
 use std::fmt;
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// The language of a recipe, from its file extension.
@@ -226,77 +228,6 @@ impl Default for Limits {
             max_expr_depth: 64,
             max_imports: 64,
         }
-    }
-}
-
-/// Where imports may come from: the recipe's folder and the search folders, canonicalised.
-#[derive(Debug, Clone)]
-pub(crate) struct ImportPolicy {
-    dirs: Vec<PathBuf>,
-}
-
-impl ImportPolicy {
-    pub(crate) fn new(recipe: &Path, search_dirs: &[PathBuf]) -> Self {
-        let mut dirs = Vec::new();
-        let own = recipe.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
-        for d in own.into_iter().chain(search_dirs.iter().map(PathBuf::as_path)) {
-            if let Ok(c) = d.canonicalize() {
-                if c.is_dir() && !dirs.contains(&c) {
-                    dirs.push(c);
-                }
-            }
-        }
-        ImportPolicy { dirs }
-    }
-
-    /// The file an import names: `lib/x` is `lib/x.<ext>` inside one of the allowed folders (first
-    /// match). Absolute paths, `..`, and anything that resolves (through links) outside the folders
-    /// are refused.
-    pub(crate) fn resolve(&self, spec: &str, ext: &str) -> Result<PathBuf, String> {
-        if spec.is_empty() || spec.len() > 255 || spec.contains('\0') {
-            return Err(format!("import \"{spec}\": not a module name"));
-        }
-        if spec.starts_with('/') || spec.starts_with('\\') || spec.contains('\\') || spec.contains(':') {
-            return Err(format!(
-                "import \"{spec}\" refused: recipes may import only relative names like \"lib/feet\" from their own folder or scripts/"
-            ));
-        }
-        let rel = Path::new(spec);
-        if rel.components().any(|c| !matches!(c, Component::Normal(_) | Component::CurDir)) {
-            return Err(format!("import \"{spec}\" refused: '..' may not leave the recipe's folder or scripts/"));
-        }
-        let file = match rel.extension().and_then(|e| e.to_str()) {
-            Some(e) if e.eq_ignore_ascii_case(ext) => rel.to_path_buf(),
-            _ => {
-                let mut s = rel.as_os_str().to_owned();
-                s.push(".");
-                s.push(ext);
-                PathBuf::from(s)
-            }
-        };
-        for dir in &self.dirs {
-            let candidate = dir.join(&file);
-            if !candidate.is_file() {
-                continue;
-            }
-            let canonical = candidate.canonicalize().map_err(|e| format!("import \"{spec}\": {e}"))?;
-            if !canonical.starts_with(dir) {
-                return Err(format!("import \"{spec}\" refused: it resolves outside the allowed folders"));
-            }
-            return Ok(canonical);
-        }
-        let searched = self.dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
-        Err(format!("module \"{spec}\" not found (looked for {} in {searched})", file.display()))
-    }
-
-    /// A short name for a file inside the allowed folders (for Lua chunk names).
-    pub(crate) fn short_name(&self, file: &Path) -> String {
-        for dir in &self.dirs {
-            if let Ok(rel) = file.strip_prefix(dir) {
-                return rel.display().to_string();
-            }
-        }
-        file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| file.display().to_string())
     }
 }
 

@@ -178,34 +178,22 @@ impl ModuleResolver for SandboxResolver {
             }
             loading.push(file.clone());
         }
-        {
-            // Recorded before compiling, so that a watcher also follows a library that fails.
-            let mut h = lock(&self.host);
-            if !h.files.contains(&file) {
-                if h.files.len() > self.max_imports {
-                    drop(h);
-                    self.loading.lock().unwrap_or_else(|e| e.into_inner()).retain(|f| f != &file);
-                    return Err(refuse(format!("import \"{path}\": more than {} imported files", self.max_imports)));
-                }
-                h.files.push(file.clone());
-                h.files_changed = true;
-            }
-        }
         let source_name = file.display().to_string();
-        let result = std::fs::read_to_string(&file)
-            .map_err(|e| refuse(format!("import \"{path}\": cannot read {source_name}: {e}")))
-            .and_then(|text| {
-                let mut ast = engine.compile(&text).map_err(|e| {
-                    Box::new(EvalAltResult::ErrorInModule(
-                        source_name.clone(),
-                        Box::new(EvalAltResult::ErrorParsing(*e.0, e.1)),
-                        pos,
-                    ))
-                })?;
-                ast.set_source(source_name.as_str());
-                Module::eval_ast_as_new(Scope::new(), &ast, engine)
-                    .map_err(|e| Box::new(EvalAltResult::ErrorInModule(source_name.clone(), e, pos)))
-            });
+        let result =
+            super::imports::register_and_read(&self.host, &file, self.max_imports, &format!("import \"{path}\""))
+                .map_err(refuse)
+                .and_then(|text| {
+                    let mut ast = engine.compile(&text).map_err(|e| {
+                        Box::new(EvalAltResult::ErrorInModule(
+                            source_name.clone(),
+                            Box::new(EvalAltResult::ErrorParsing(*e.0, e.1)),
+                            pos,
+                        ))
+                    })?;
+                    ast.set_source(source_name.as_str());
+                    Module::eval_ast_as_new(Scope::new(), &ast, engine)
+                        .map_err(|e| Box::new(EvalAltResult::ErrorInModule(source_name.clone(), e, pos)))
+                });
         self.loading.lock().unwrap_or_else(|e| e.into_inner()).retain(|f| f != &file);
         let module: Shared<Module> = result?.into();
         self.cache.lock().unwrap_or_else(|e| e.into_inner()).insert(file, module.clone());
