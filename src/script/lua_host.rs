@@ -541,6 +541,28 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
         })?;
         fast.raw_set(name, func)?;
     }
+    // `nil` when the host refuses: the prelude then takes the generic path, which raises its error.
+    let axis_angle =
+        api::find("quat_axis_angle").ok_or_else(|| lua_err("quat_axis_angle missing from the API table"))?;
+    let (h, names) = (host.clone(), axis_angle.param_names());
+    let func = lua.create_function(move |_, (x, y, z, angle): (f64, f64, f64, f64)| {
+        let values = [Value::Vec3(DVec3::new(x, y, z)), Value::Float(angle)];
+        Ok(match (axis_angle.call)(&mut lock(&h), &Args { func: axis_angle.name, names: &names, values: &values }) {
+            Ok(Value::Quat(q)) => (Some(q.w), q.x, q.y, q.z),
+            _ => (None, 0.0, 0.0, 0.0),
+        })
+    })?;
+    fast.raw_set("quat_axis_angle", func)?;
+    let constraint = api::find("constraint").ok_or_else(|| lua_err("constraint missing from the API table"))?;
+    let (h, t, names) = (host.clone(), types.clone(), constraint.param_names());
+    let func = lua.create_function(move |lua, name: mlua::LuaString| {
+        let values = [Value::Str(name.to_string_lossy())];
+        match (constraint.call)(&mut lock(&h), &Args { func: constraint.name, names: &names, values: &values }) {
+            Ok(Value::Handle(id)) => Ok(Some(t.handle_table(lua, id)?)),
+            _ => Ok(None),
+        }
+    })?;
+    fast.raw_set("constraint", func)?;
     for m in api::FRAME_METHODS {
         let h = host.clone();
         let names = m.param_names();

@@ -121,6 +121,37 @@ primo.set_goal = function(h, v, ...)
   return raw_set_goal(h, v, ...)
 end
 
+-- Maths and lookups every frame: numbers (or the name) into Rust and back, no argument tables
+-- converted. Each ends in the function the generic path calls (or, for rotate, the same q * v), so
+-- the bits are the same; anything unusual (an integer angle, a zero axis, extra arguments, an
+-- unknown name) takes the generic path, which raises the error.
+local raw_rotate, raw_axis_angle, raw_rad, raw_constraint = primo.rotate, primo.quat_axis_angle, primo.rad, primo.constraint
+local axis_angle, find_constraint, RAD_PER_DEG = fast.quat_axis_angle, fast.constraint, math.pi / 180.0
+primo.rotate = function(q, v, ...)
+  if select("#", ...) == 0 and getmetatable(q) == Q and getmetatable(v) == V then
+    return vec3(rotate(q.w, q.x, q.y, q.z, v.x, v.y, v.z))
+  end
+  return raw_rotate(q, v, ...)
+end
+primo.quat_axis_angle = function(axis, angle, ...)
+  if select("#", ...) == 0 and getmetatable(axis) == V and math_type(angle) == "float" then
+    local w, x, y, z = axis_angle(axis.x, axis.y, axis.z, angle)
+    if w ~= nil then return quat(w, x, y, z) end
+  end
+  return raw_axis_angle(axis, angle, ...)
+end
+primo.rad = function(degrees, ...)
+  if select("#", ...) == 0 and math_type(degrees) == "float" then return degrees * RAD_PER_DEG end
+  return raw_rad(degrees, ...)
+end
+primo.constraint = function(name, ...)
+  if select("#", ...) == 0 and type(name) == "string" then
+    local h = find_constraint(name)
+    if h ~= nil then return h end
+  end
+  return raw_constraint(name, ...)
+end
+
 -- Handles: identity is the handle; methods are the constraint functions.
 local methods = {}
 for _, name in ipairs(handle_methods) do methods[name] = primo[name] end
