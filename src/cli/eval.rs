@@ -53,7 +53,8 @@ pub struct EvalArgs {
     /// a row with the other choice (unfiltered, or the default lowpass). See docs/filters.md.
     #[arg(long, value_name = "KIND")]
     pub filter: Option<String>,
-    /// A pose prior (primo prior build) for the recipe's prior(...) call.
+    /// A pose prior (primo prior build) for the recipe's prior(...) call; `humanoid`: the shipped
+    /// prior of the default humanoid.
     #[arg(long)]
     pub prior: Option<PathBuf>,
 }

@@ -70,6 +70,7 @@ fn run_build(args: BuildArgs) -> anyhow::Result<()> {
             .progress_chars("=> "),
     );
     bar.set_prefix(if options.target.is_some() { "retargeting" } else { "reading" });
+    let t0 = std::time::Instant::now();
     let data = build(&args.clips, &options, &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     let bytes = data.save(&args.out)?;
@@ -90,6 +91,6 @@ fn run_build(args: BuildArgs) -> anyhow::Result<()> {
         seconds / 60.0,
         if subjects.is_empty() { "-".to_string() } else { subjects.join(", ") }
     );
-    println!("wrote {} ({:.2} MB) in {:.1} s", args.out.display(), bytes as f64 / 1e6, data.header.build_seconds);
+    println!("wrote {} ({:.2} MB) in {:.1} s", args.out.display(), bytes as f64 / 1e6, t0.elapsed().as_secs_f64());
     Ok(())
 }

@@ -64,7 +64,8 @@ pub struct RunArgs {
     /// (zero-phase, offline runs) or one_euro[:mincutoff=HZ,beta=B,dcutoff=HZ] (see docs/filters.md).
     #[arg(long, value_name = "KIND")]
     pub filter: Option<String>,
-    /// A pose prior (primo prior build) for the recipe's prior(...) call (see docs/prior.md).
+    /// A pose prior (primo prior build) for the recipe's prior(...) call; `humanoid`: the shipped
+    /// prior of the default humanoid (see docs/prior.md).
     #[arg(long)]
     pub prior: Option<PathBuf>,
     /// Write the solved motion as BVH.
@@ -798,6 +799,20 @@ impl LatencyHistogram {
     }
 }
 
+/// Reads `--prior FILE`; `humanoid` names the shipped prior of the default humanoid
+/// (`priors/humanoid.prior`, see docs/prior.md).
+pub fn prior_arg(path: Option<&Path>) -> anyhow::Result<Option<std::sync::Arc<crate::prior::PriorData>>> {
+    path.map(|p| {
+        let p = if p == Path::new("humanoid") && !p.exists() {
+            super::project_dir().join("priors/humanoid.prior")
+        } else {
+            p.to_path_buf()
+        };
+        Ok(std::sync::Arc::new(crate::prior::PriorData::load(&p)?))
+    })
+    .transpose()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -823,9 +838,4 @@ mod tests {
         assert_eq!(h.since(&earlier).count(), 1);
         assert_eq!(h.since(&earlier).percentile(0.99), 11.0);
     }
-}
-
-/// Reads `--prior FILE`.
-pub fn prior_arg(path: Option<&Path>) -> anyhow::Result<Option<std::sync::Arc<crate::prior::PriorData>>> {
-    path.map(|p| Ok(std::sync::Arc::new(crate::prior::PriorData::load(p)?))).transpose()
 }

@@ -110,6 +110,8 @@ pub struct SuiteRow {
     pub metrics: Metrics,
     /// The CMU subject, for a corpus clip (`None` for the clips of `bvh/`).
     pub subject: Option<String>,
+    /// A corpus clip retargeted onto the default humanoid (scored there).
+    pub humanoid: bool,
 }
 
 /// Runs the whole suite (at most `frames` frames of each clip). `project` holds `scripts/`; `data`
@@ -140,6 +142,7 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
                         scale,
                         metrics: m,
                         subject: None,
+                        humanoid: false,
                     });
                 }
             }
@@ -172,11 +175,78 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
                     scale: 1.0,
                     metrics,
                     subject: subject.clone(),
+                    humanoid: false,
                 });
             }
         }
     }
+    if !corpus.is_empty() {
+        humanoid_rows(project, &corpus, frames, &mut rows)?;
+    }
     Ok(rows)
+}
+
+/// The corpus retargeted onto the default humanoid by `primo prior build --skeleton humanoid`'s own
+/// retargeting, scored there with and without leave-one-subject-out priors of the same retargeted
+/// clips: what the shipped humanoid prior gives on motion of a performer it never saw.
+fn humanoid_rows(
+    project: &Path,
+    corpus: &[(PathBuf, crate::recordings::MotionClip)],
+    frames: Option<usize>,
+    rows: &mut Vec<SuiteRow>,
+) -> anyhow::Result<()> {
+    let dirs = vec![project.join("scripts")];
+    let mut humanoid = crate::rig::limits::default_humanoid().map_err(anyhow::Error::msg)?;
+    crate::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
+    let paths: Vec<PathBuf> = corpus.iter().map(|(p, _)| p.clone()).collect();
+    let options = crate::prior::build::BuildOptions {
+        units_m: Some(CORPUS_UNITS_M),
+        target: Some(humanoid.clone()),
+        ..Default::default()
+    };
+    let data = crate::prior::build::build(&paths, &options, &|_, _| {})?;
+    let mut held_out: Vec<(String, std::sync::Arc<crate::prior::PriorData>)> = Vec::new();
+    for (info, range) in data.clip_ranges() {
+        let Some(subject) = info.subject.clone() else { continue };
+        let prior = match held_out.iter().find(|(s, _)| *s == subject) {
+            Some((_, p)) => p.clone(),
+            None => {
+                let p = std::sync::Arc::new(data.without_subject(&subject));
+                held_out.push((subject.clone(), p.clone()));
+                p
+            }
+        };
+        let truth = crate::recordings::MotionClip {
+            skeleton: humanoid.clone(),
+            postures: data.postures(range),
+            rate_hz: info.rate_hz,
+        };
+        for recipe in RECIPES.iter().filter(|r| r.not_applicable.is_none()) {
+            for with in [false, true] {
+                let options = EvalOptions {
+                    sensors: recipe.sensors.into(),
+                    frames,
+                    prior: with.then(|| prior.clone()),
+                    ..EvalOptions::default()
+                };
+                let r = evaluate(&truth, &project.join(recipe.file), &dirs, &options)
+                    .with_context(|| format!("{} on {} retargeted to the humanoid", recipe.file, info.name))?;
+                let mut metrics = r.prioritized;
+                if with {
+                    metrics.solver = PRIOR_SOLVER.into();
+                }
+                rows.push(SuiteRow {
+                    recipe: recipe.file.trim_start_matches("scripts/").into(),
+                    clip: info.name.clone(),
+                    scale: 1.0,
+                    metrics,
+                    subject: Some(subject.clone()),
+                    humanoid: true,
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The solver label of the rows solved with a leave-one-subject-out prior.
@@ -360,11 +430,32 @@ pub fn markdown(rows: &[SuiteRow], frames: Option<usize>, seconds: f64) -> Strin
          feet in six_point, the head in vr_three_point, the hip in right_side; metres and \
          radians combined for pose constraints); fps counts solving only.\n"
     );
-    let corpus: Vec<&SuiteRow> = rows.iter().filter(|r| r.subject.is_some()).collect();
+    let corpus: Vec<&SuiteRow> = rows.iter().filter(|r| r.subject.is_some() && !r.humanoid).collect();
     if corpus.is_empty() {
         let _ = writeln!(s, "No corpus clips were found under `../shared/data/{CORPUS_DIR}`.\n");
     } else {
+        let _ = writeln!(
+            s,
+            "## The motion corpus\n\nEvery scored recipe on each of the {} clips of `{CORPUS_DIR}` (CMU subjects \
+             1: playground, 2: walk, run, jumps, punches, 3: uneven terrain, 5: dance, 7: walks; one 101-joint \
+             game rig), on the clip's own skeleton, prioritized solver, without a prior (`prioritized`) and \
+             with a k-NN pose prior built leave-one-subject-out (`{PRIOR_SOLVER}`, see `docs/prior.md`).",
+            corpus.len() / (2 * RECIPES.iter().filter(|r| r.not_applicable.is_none()).count().max(1))
+        );
+        write_training(&mut s, &corpus);
         write_corpus(&mut s, &corpus);
+    }
+    let humanoid: Vec<&SuiteRow> = rows.iter().filter(|r| r.humanoid).collect();
+    if !humanoid.is_empty() {
+        let _ = writeln!(
+            s,
+            "## The corpus on the default humanoid\n\nThe same clips retargeted onto the default humanoid \
+             (`primo prior build --skeleton humanoid`'s retargeting: the humanoid's joints aim at the clip's, \
+             scaled to its size, within its limits) and scored there, without and with a prior of the other \
+             subjects' retargeted clips: what the shipped `priors/humanoid.prior` (built from every subject) \
+             gives on a performer it never saw."
+        );
+        write_corpus(&mut s, &humanoid);
     }
     let _ = writeln!(
         s,
@@ -377,16 +468,35 @@ pub fn markdown(rows: &[SuiteRow], frames: Option<usize>, seconds: f64) -> Strin
 /// One subject's mean MPJPE over its clips: (subject, overall, upper body, legs), centimetres.
 type SubjectMeans = (String, f64, f64, f64);
 
-/// The corpus part of the document: a summary per recipe and subject, then every clip.
+/// Which clips trained each leave-one-subject-out prior: every corpus clip of the other subjects.
+fn write_training(s: &mut String, corpus: &[&SuiteRow]) {
+    let mut clips: Vec<(&str, &str)> =
+        corpus.iter().map(|r| (r.subject.as_deref().unwrap_or(""), r.clip.as_str())).collect();
+    clips.sort();
+    clips.dedup();
+    let mut subjects: Vec<&str> = clips.iter().map(|c| c.0).collect();
+    subjects.dedup();
+    let parts: Vec<String> = subjects
+        .iter()
+        .map(|held| {
+            let others: Vec<String> = subjects
+                .iter()
+                .filter(|s| *s != held)
+                .map(|s| format!("{} of {s}", clips.iter().filter(|c| c.0 == *s).count()))
+                .collect();
+            format!(
+                "subject {held} is scored by a prior of {} clips ({})",
+                clips.iter().filter(|c| c.0 != *held).count(),
+                others.join(", ")
+            )
+        })
+        .collect();
+    let _ = writeln!(s, " Training sets: {}.\n", parts.join("; "));
+}
+
+/// A summary per recipe, solver and subject, then every clip.
 fn write_corpus(s: &mut String, corpus: &[&SuiteRow]) {
-    let _ = writeln!(
-        s,
-        "## The motion corpus\n\nEvery scored recipe on each of the {} clips of `{CORPUS_DIR}` (CMU subjects \
-         1: playground, 2: walk, run, jumps, punches, 3: uneven terrain, 5: dance, 7: walks; one 101-joint \
-         game rig), on the clip's own skeleton, prioritized solver. Summary per subject (mean over its \
-         clips, and the worst clip):\n",
-        corpus.len() / RECIPES.iter().filter(|r| r.not_applicable.is_none()).count().max(1)
-    );
+    let _ = writeln!(s, "\nSummary per subject (mean over its clips, and the worst clip):\n");
     let _ = writeln!(s, "| recipe | solver | subject | clips | frames | MPJPE cm (mean) | MPJPE cm (worst clip) | upper body cm | legs cm | rotation deg | jitter / truth | foot skating m/s | level 1 worst mm |");
     let _ = writeln!(s, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let mut keys: Vec<(&str, &str, &str)> = corpus

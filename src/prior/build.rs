@@ -20,7 +20,6 @@ use anyhow::Context;
 use glam::{DQuat, DVec3};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// How to read and where to put the clips.
 #[derive(Debug, Clone, Default)]
@@ -72,7 +71,6 @@ pub fn build(
     if clips.is_empty() {
         anyhow::bail!("no clip given");
     }
-    let t0 = Instant::now();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let read: Vec<anyhow::Result<(ClipInfo, Skeleton, Vec<Posture>)>> = clips
         .par_iter()
@@ -123,9 +121,7 @@ pub fn build(
         parts.push((info, postures));
     }
     let skeleton = skeleton.context("no clip")?;
-    let mut data = PriorData::from_clips(&skeleton, parts, &options.provenance);
-    data.header.build_seconds = t0.elapsed().as_secs_f64();
-    Ok(data)
+    Ok(PriorData::from_clips(&skeleton, parts, &options.provenance))
 }
 
 /// Moves postures of one rig onto another version of the same rig (the same joints below the body

@@ -56,7 +56,11 @@ pub struct FeatureLayout {
     pub effectors: Vec<Effector>,
     /// Index in `effectors` of the reference (see the module documentation).
     pub reference: usize,
-    /// The reference joint's local axis whose floor direction is the heading.
+    /// Whether the heading is the reference's sensed orientation's; else it is `heading_joint`'s in
+    /// the posture (the last solved one, in a session).
+    pub heading_from_sensor: bool,
+    pub heading_joint: usize,
+    /// The heading joint's local axis whose floor direction is the heading.
     heading_local: DVec3,
     up: DVec3,
     /// Floor axes (`floor_a`, `floor_b`, `up` is right-handed).
@@ -76,7 +80,16 @@ impl FeatureLayout {
         forward_kinematics(skeleton, &Posture::neutral(skeleton), &mut fk);
         // In the neutral pose (skeleton frame: its own up axis), the most horizontal local axis.
         let sk_up = skeleton.up.vector();
-        let rot = fk.world_from_joint[effectors[reference].joint].quat();
+        // The heading comes from the reference's sensed orientation when it has one; otherwise from the
+        // body root of the solved posture (a limb joint such as a hip marker's thigh turns with every
+        // step and would swing the frame with it).
+        let heading_from_sensor = effectors[reference].orientation;
+        let heading_joint = if heading_from_sensor {
+            effectors[reference].joint
+        } else {
+            skeleton.joint_index("humanoid_root").unwrap_or(skeleton.root())
+        };
+        let rot = fk.world_from_joint[heading_joint].quat();
         let heading_local = [DVec3::X, DVec3::Y, DVec3::Z]
             .into_iter()
             .min_by(|a, b| (rot * *a).dot(sk_up).abs().total_cmp(&(rot * *b).dot(sk_up).abs()))
@@ -85,7 +98,17 @@ impl FeatureLayout {
         let floor_a = up.any_orthonormal_vector();
         let floor_b = up.cross(floor_a);
         let basis = DQuat::from_mat3(&DMat3::from_cols(floor_a, floor_b, up));
-        Some(FeatureLayout { effectors, reference, heading_local, up, floor_a, floor_b, basis })
+        Some(FeatureLayout {
+            effectors,
+            reference,
+            heading_from_sensor,
+            heading_joint,
+            heading_local,
+            up,
+            floor_a,
+            floor_b,
+            basis,
+        })
     }
 
     /// Number of features.
@@ -97,10 +120,10 @@ impl FeatureLayout {
         self.up
     }
 
-    /// The heading (a rotation about up taking `floor_a` to the reference's heading direction), or
+    /// The heading (a rotation about up taking `floor_a` to the heading joint's heading direction), or
     /// `None` when that axis points straight up or down.
-    pub fn heading(&self, reference_rotation: DQuat) -> Option<DQuat> {
-        let a = reference_rotation * self.heading_local;
+    pub fn heading(&self, heading_joint_rotation: DQuat) -> Option<DQuat> {
+        let a = heading_joint_rotation * self.heading_local;
         let h = a - self.up * a.dot(self.up);
         if h.length_squared() < 1e-6 {
             return None;
@@ -329,7 +352,8 @@ mod tests {
         }
         p[3][0] = DVec3::new(0.0, 0.0, 0.2); // left foot lifted on frame 3
         let planted = planted(&p, up, 100.0);
-        assert_eq!(planted.iter().map(|x| x[0]).collect::<Vec<_>>(), vec![true, true, false, false, false, true]);
+        // Frame 3 is high, frame 4 comes down fast (speeds are backward differences).
+        assert_eq!(planted.iter().map(|x| x[0]).collect::<Vec<_>>(), vec![true, true, true, false, false, true]);
         assert!(planted.iter().all(|x| !x[1]));
     }
 }

@@ -113,10 +113,9 @@ pub struct PriorHeader {
     /// rigs whose root bone turns the body).
     pub up: crate::skeleton::UpAxis,
     pub clips: Vec<ClipInfo>,
-    /// The program that wrote it (`primo 0.1.0`).
+    /// The program that wrote it (`primo 0.1.0`). The header holds nothing else about the build (no
+    /// time, no paths), so that the same clips give the same file.
     pub built_by: String,
-    /// Wall-clock seconds the build took.
-    pub build_seconds: f64,
     /// Free text: the command, the data's licence and acknowledgement.
     pub provenance: String,
 }
@@ -161,7 +160,6 @@ impl PriorData {
                 up,
                 clips: infos,
                 built_by: format!("primo {}", env!("CARGO_PKG_VERSION")),
-                build_seconds: 0.0,
                 provenance: provenance.to_string(),
             },
             postures,

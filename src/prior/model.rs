@@ -13,8 +13,10 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{DMatrix, SymmetricEigen};
 use std::num::NonZero;
 
-/// Dimensions of the nearest-neighbour search (principal components of the features).
-pub const SEARCH_DIMS: usize = 16;
+/// Dimensions of the nearest-neighbour search (principal components of the features): a k-d tree
+/// prunes well only in few dimensions, and 10 keeps a query within the 50 µs a frame may spend on it
+/// for a corpus of about 20 000 frames, for a few millimetres of error (figures in `docs/prior.md`).
+pub const SEARCH_DIMS: usize = 10;
 
 /// Which predictor, with its parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -214,7 +216,7 @@ mod tests {
         assert!((out[0] - (0.6 - 0.7 + 0.5)).abs() < 1e-4 && (out[1] - (0.3 + 2.1)).abs() < 1e-4, "{out:?}");
         let knn1 = Model::fit(ModelKind::Knn { k: 1 }, &features, 2, targets.clone(), 2).expect("fit");
         let d = knn1.predict(&[0.5, 0.25], &mut out);
-        assert!(d < 1e-6 && (out[0] - 0.75).abs() < 1e-5 && (out[1] - 1.25).abs() < 1e-5, "{out:?} {d}");
+        assert!(d < 1e-6 && (out[0] - 1.25).abs() < 1e-5 && (out[1] - 1.25).abs() < 1e-5, "{out:?} {d}");
         let knn8 = Model::fit(ModelKind::Knn { k: 8 }, &features, 2, targets, 2).expect("fit");
         knn8.predict(&[0.5125, 0.2625], &mut out);
         assert!((out[0] - (1.025 - 0.2625 + 0.5)).abs() < 0.02, "{out:?}");

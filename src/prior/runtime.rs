@@ -6,11 +6,12 @@
 //!   constraint, released when the prior lifts it): no skating while the database says the foot is
 //!   on the ground;
 //! - at level N + 1 (N without contacts), the body root at its predicted place in the heading frame;
-//! - below every level, every unlocked joint below the body root is attracted to its predicted value:
-//!   an attraction of gain 1 in the last null space is the least-squares solution of a level of joint
-//!   targets on every degree of freedom (the projector of the null space applied to the difference),
+//! - below every level, every unlocked joint below the body root is attracted to its predicted value
+//!   in the last null space. At gain 1 that attraction is the least-squares solution of a level of
+//!   joint targets on every degree of freedom (the null space's projector applied to the difference),
 //!   at the cost of one projection instead of a level with as many rows as the body has degrees of
-//!   freedom. The recipe's own `posture(...)` attraction adds to it.
+//!   freedom; [`PRIOR_GAIN`] says why it takes a fifth of that per iteration. The recipe's own
+//!   `posture(...)` attraction adds to it.
 //!
 //! Strict priority does the rest: the sensors above are solved first and exactly, and the prior only
 //! decides what they leave free. The features of a sensor whose sample is missing come from the
@@ -54,6 +55,14 @@ impl Default for PriorRequest {
 /// share near one half does not toggle the hold every frame).
 pub const PLANT_SHARE: f64 = 0.65;
 pub const RELEASE_SHARE: f64 = 0.35;
+/// Gain of the attraction to the predicted posture at weight 1 (share of the remaining difference
+/// taken per iteration). A full step (1) is the least-squares answer of a joint-target level, but the
+/// solver then spends the frame's iterations bringing the higher levels back after each long
+/// null-space step: on fast climbing motion (cmu_01_08, 20 iterations) level 1 was within tolerance on
+/// 81 % of the frames at gain 1 and on every frame at 0.2, with the same error (see docs/prior.md).
+pub const PRIOR_GAIN: f64 = 0.2;
+/// Largest change of a joint (radians, or metres) the prior's attraction asks for in one frame.
+pub const MAX_PULL_PER_FRAME: f64 = 0.15;
 /// Tolerance of the prior's constraints (radians, metres): the prediction is not more precise than
 /// this, so converging further would only spend iterations.
 pub const POSE_TOLERANCE: f64 = 0.02;
@@ -237,7 +246,12 @@ impl PriorRuntime {
         while self.history.len() > 2 && self.history[1].0 <= time_s - VELOCITY_LAG_S {
             self.history.pop_front();
         }
-        if let Some(h) = fitted.layout.heading(self.poses[fitted.layout.reference].rotation) {
+        let heading_rotation = if fitted.layout.heading_from_sensor {
+            self.poses[fitted.layout.reference].rotation
+        } else {
+            self.fk.world_from_joint[fitted.layout.heading_joint].quat()
+        };
+        if let Some(h) = fitted.layout.heading(heading_rotation) {
             self.heading = h;
         }
         let heading = self.heading;
@@ -278,15 +292,15 @@ impl PriorRuntime {
             if locked.get(j).copied().unwrap_or(false) {
                 continue;
             }
-            self.reference[i] = if angle {
-                let a = y[slot + 1].atan2(y[slot]);
-                // The turn nearest the current value: a joint at 179 degrees aims at -179 + 360.
-                posture.q[i] + wrap_angle(a - posture.q[i])
-            } else {
-                y[slot]
-            };
+            // At most MAX_PULL_PER_FRAME away from where the joint is: the attraction then never asks
+            // the solver for a step so long that its linearisation (and with it the higher levels)
+            // would have to catch up within the frame's iterations; 0.15 rad per frame is still
+            // 9 rad/s at 60 Hz, faster than a limb moves. An angle aims the shorter way round.
+            let change =
+                if angle { wrap_angle(y[slot + 1].atan2(y[slot]) - posture.q[i]) } else { y[slot] - posture.q[i] };
+            self.reference[i] = posture.q[i] + change.clamp(-MAX_PULL_PER_FRAME, MAX_PULL_PER_FRAME);
         }
-        let gain = request.weight.clamp(0.0, 1.0);
+        let gain = (PRIOR_GAIN * request.weight).clamp(0.0, 1.0);
         match self.posture_task.and_then(|h| tasks.get_mut(h)) {
             Some(task) => {
                 if let TaskKind::Posture { reference, gain: g } = &mut task.kind {
@@ -310,11 +324,16 @@ impl PriorRuntime {
         let origin = layout.origin(&self.poses);
         let goal_m = origin + layout.from_frame(heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
         let c = DQuat::from_xyzw(y[s + 3], y[s + 4], y[s + 5], y[s + 6]);
-        let goal = if c.length_squared() > 1e-12 {
-            layout.rotation_from_frame(heading, c.normalize())
-        } else {
-            self.fk.world_from_joint[root].quat()
-        };
+        let current = self.fk.world_from_joint[root].quat();
+        let mut goal =
+            if c.length_squared() > 1e-12 { layout.rotation_from_frame(heading, c.normalize()) } else { current };
+        // Without a sensed orientation at the reference the heading is the solved posture's own, and
+        // a predicted turn of the body root relative to it would turn the heading with it on the next
+        // frame, and so on: the body would spin. So the root keeps its current heading; the prior
+        // decides its tilt and its place, the sensors its turning.
+        if !layout.heading_from_sensor {
+            goal = keep_heading(goal, current, layout.up());
+        }
         match self.root_tasks {
             Some((a, b)) => {
                 if let Some(TaskKind::Position { goal_m: g, .. }) = tasks.get_mut(a).map(|t| &mut t.kind) {
@@ -444,6 +463,21 @@ pub fn moved_onto(data: &PriorData, skeleton: &Skeleton) -> Result<PriorData, St
     Ok(moved)
 }
 
+/// `target` turned about `up` so that its heading (the floor direction of its most horizontal axis)
+/// is that of `current`.
+fn keep_heading(target: DQuat, current: DQuat, up: DVec3) -> DQuat {
+    let axis = [DVec3::X, DVec3::Y, DVec3::Z]
+        .into_iter()
+        .min_by(|a, b| (target * *a).dot(up).abs().total_cmp(&(target * *b).dot(up).abs()))
+        .unwrap_or(DVec3::X);
+    let floor = |v: DVec3| v - up * v.dot(up);
+    let (from, to) = (floor(target * axis), floor(current * axis));
+    if from.length_squared() < 1e-8 || to.length_squared() < 1e-8 {
+        return target;
+    }
+    DQuat::from_rotation_arc(from.normalize(), to.normalize()) * target
+}
+
 /// An angle in (-pi, pi].
 fn wrap_angle(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
@@ -499,7 +533,7 @@ pub fn database(
             }
             forward_kinematics(skeleton, &posture, &mut fk);
             layout.poses(&fk, &mut poses);
-            if let Some(h) = layout.heading(poses[layout.reference].rotation) {
+            if let Some(h) = layout.heading(fk.world_from_joint[layout.heading_joint].quat()) {
                 heading = h;
             }
             let origin = layout.origin(&poses);
