@@ -540,14 +540,10 @@ pub fn database(
             let row = &mut values[f * targets.len..(f + 1) * targets.len];
             targets.encode(&posture.q, &fk, layout, origin, heading, row);
             ankles.push(targets.feet.map(|a| a.map_or(DVec3::splat(f64::NAN), |j| fk.joint_position(j))));
+            // The poses VELOCITY_LAG_S earlier in the same clip (its first frame near the start).
             let k = f - range.start;
-            let before: Vec<DVec3> =
-                (if k >= lag { &all[k - lag] } else { &poses }).iter().map(|p| p.position_m).collect();
-            let before = if k >= lag {
-                before
-            } else {
-                all.first().map_or(before, |p| p.iter().map(|p| p.position_m).collect())
-            };
+            let earlier = if k >= lag { &all[k - lag] } else { all.first().unwrap_or(&poses) };
+            let before: Vec<DVec3> = earlier.iter().map(|p| p.position_m).collect();
             layout.write(&poses, &before, heading, &mut features[f * dims..(f + 1) * dims]);
             all.push(poses.clone());
         }
