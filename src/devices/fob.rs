@@ -66,6 +66,7 @@
 
 use super::{DeviceStats, StreamDecoder, MAX_QUEUED_FRAMES};
 use crate::frame::{Sample, SensorFrame};
+use crate::kinematics::wrap_angle;
 use glam::{DQuat, DVec3, EulerRot};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -321,17 +322,6 @@ impl FobEncoder {
     /// number of clipped values.
     pub fn encode_frame(&self, samples: &[Sample], out: &mut Vec<u8>) -> usize {
         samples.iter().take(self.config.birds).enumerate().map(|(k, s)| self.encode_sample(k, s, out)).sum()
-    }
-}
-
-/// Maps an angle into [-pi, pi).
-fn wrap_angle(a: f64) -> f64 {
-    let pi = std::f64::consts::PI;
-    let w = (a + pi).rem_euclid(2.0 * pi) - pi;
-    if w.is_finite() {
-        w
-    } else {
-        0.0
     }
 }
 

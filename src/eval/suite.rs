@@ -92,13 +92,6 @@ pub fn corpus_clips(data: &Path) -> Vec<PathBuf> {
     clips
 }
 
-/// The CMU subject of a corpus clip named `cmu_SS_TT_...` (`"SS"`), if the name says.
-pub fn corpus_subject(path: &Path) -> Option<String> {
-    let name = path.file_name()?.to_str()?;
-    let subject = name.strip_prefix("cmu_")?.split('_').next()?;
-    (!subject.is_empty() && subject.bytes().all(|b| b.is_ascii_digit())).then(|| subject.to_string())
-}
-
 /// Skeleton scales of the suite: the clip's own, and an avatar 5 % too small.
 pub const SCALES: &[f64] = &[1.0, 0.95];
 
@@ -157,7 +150,7 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
     let priors = LosoPriors::new(&corpus);
     for (path, motion) in &corpus {
         let clip = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let subject = corpus_subject(path);
+        let subject = crate::prior::build::clip_subject(path);
         for recipe in scored() {
             let with_prior = subject.as_deref().and_then(|s| priors.without(s, &motion.skeleton));
             for prior in std::iter::once(None).chain(with_prior.map(Some)) {
@@ -275,7 +268,7 @@ impl LosoPriors {
                     };
                     let info = crate::prior::file::ClipInfo {
                         name: p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                        subject: corpus_subject(p),
+                        subject: crate::prior::build::clip_subject(p),
                         frames: postures.len(),
                         rate_hz: m.rate_hz,
                         source,
@@ -309,22 +302,6 @@ impl LosoPriors {
         let p = std::sync::Arc::new(p);
         cache.push((subject.to_string(), p.clone()));
         Some(p)
-    }
-
-    /// Which clips trained the prior that scores `subject`'s clips: (subject, clips) of the others.
-    pub fn training(&self, subject: &str) -> Vec<(String, usize)> {
-        let mut out: Vec<(String, usize)> = Vec::new();
-        for c in self.full.iter().flat_map(|f| &f.header.clips) {
-            let s = c.subject.clone().unwrap_or_else(|| "?".into());
-            if s == subject {
-                continue;
-            }
-            match out.iter_mut().find(|(x, _)| *x == s) {
-                Some(e) => e.1 += 1,
-                None => out.push((s, 1)),
-            }
-        }
-        out
     }
 }
 

@@ -348,6 +348,18 @@ pub fn rotation_error(from: DQuat, to: DQuat) -> DVec3 {
     }
 }
 
+/// Maps an angle into [-pi, pi) (0 for a non-finite angle): the shorter way between two joint
+/// values, and the range of an Euler angle sent to a device.
+pub fn wrap_angle(a: f64) -> f64 {
+    let pi = std::f64::consts::PI;
+    let w = (a + pi).rem_euclid(2.0 * pi) - pi;
+    if w.is_finite() {
+        w
+    } else {
+        0.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

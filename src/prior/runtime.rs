@@ -21,7 +21,7 @@
 use super::features::{Effector, EffectorPose, FeatureLayout, TargetLayout, VELOCITY_LAG_S};
 use super::file::PriorData;
 use super::model::{Model, ModelKind};
-use crate::kinematics::{forward_kinematics, FkBuffer};
+use crate::kinematics::{forward_kinematics, wrap_angle, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
 use crate::tasks::{Task, TaskHandle, TaskKind, TaskSet};
@@ -476,17 +476,6 @@ fn keep_heading(target: DQuat, current: DQuat, up: DVec3) -> DQuat {
         return target;
     }
     DQuat::from_rotation_arc(from.normalize(), to.normalize()) * target
-}
-
-/// An angle in (-pi, pi].
-fn wrap_angle(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let w = a - t * (a / t).round();
-    if w <= -std::f64::consts::PI {
-        w + t
-    } else {
-        w
-    }
 }
 
 /// Computes the database's features and targets for these effectors on `skeleton` and fits the model.
