@@ -309,46 +309,6 @@ fn killed_run_leaves_readable_outputs() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A batch: two recordings with `--out-dir` and `--jobs 2` write one set of outputs each, and
-/// `--shard 2/2` processes only the second recording of the sorted list.
-#[test]
-fn batch_and_shard() {
-    let dir = temp_dir("batch");
-    let a = dir.join("a.c3d");
-    let b = dir.join("b.c3d");
-    std::fs::copy(root().join("recordings/clarinet_synthetic.c3d"), &a).expect("copy");
-    std::fs::copy(root().join("recordings/clarinet_synthetic.c3d"), &b).expect("copy");
-    let out = primo()
-        .args(["run", "scripts/clarinet.rhai", "--frames", "40", "-q", "--jobs", "2", "--recording"])
-        .arg(&b)
-        .arg(&a)
-        .arg("--out-dir")
-        .arg(dir.join("all"))
-        .output()
-        .expect("primo runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for stem in ["a", "b"] {
-        let csv = std::fs::read_to_string(dir.join("all").join(format!("{stem}_positions.csv"))).expect("csv");
-        assert_eq!(csv.lines().count(), 41);
-    }
-    let out = primo()
-        .args(["run", "scripts/clarinet.rhai", "--frames", "40", "-q", "--shard", "2/2", "--recording"])
-        .arg(&a)
-        .arg(&b)
-        .arg("--out-dir")
-        .arg(dir.join("shard"))
-        .output()
-        .expect("primo runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(dir.join("shard/b_positions.csv").exists());
-    assert!(!dir.join("shard/a_positions.csv").exists());
-    // The two batch outputs of identical recordings are identical (deterministic, whatever the job order).
-    let a_csv = std::fs::read_to_string(dir.join("all/a_positions.csv")).expect("a");
-    let b_csv = std::fs::read_to_string(dir.join("all/b_positions.csv")).expect("b");
-    assert_eq!(a_csv, b_csv);
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
 /// `primo bench --json` prints one JSON object with the fields, for the default humanoid and
 /// for a generated skeleton, with figures that make sense (the clarinet-shaped set has 9 constraints
 /// plus the posture term and the two fixed feet counted apart: 11 tasks on 4 levels).

@@ -2,7 +2,7 @@
 //! subject skeleton (and optionally the offsets); with `--trial`, the recipe is then run on a motion
 //! trial with the calibrated model and its marker RMS per frame and frames per second are printed.
 
-pub use crate::session::trial::{apply_for_run, frame_rms, run_trial};
+pub use crate::session::trial::{apply_for_run, run_trial};
 
 use crate::calibrate::{self, CalibrationOptions, CalibrationResult, Marker};
 use crate::recordings::{self, Recording};

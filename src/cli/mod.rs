@@ -16,6 +16,7 @@ mod prior;
 mod repair;
 mod run;
 mod sample;
+mod summary;
 pub mod view;
 
 use clap::{Parser, Subcommand};
@@ -57,6 +58,8 @@ pub enum Command {
     Repair(repair::RepairArgs),
     /// Pose priors learned from motion clips: `primo prior build`.
     Prior(prior::PriorArgs),
+    /// Merge the shards of a batch (`primo run --out-dir DIR --shard K/N`) into one summary.
+    Summary(summary::SummaryArgs),
 }
 
 /// Parses the command line, runs the command and returns the exit status.
@@ -77,6 +80,7 @@ pub fn main() -> i32 {
         Command::Plot(args) => plot::run(args),
         Command::Emulate(args) => emulate::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Summary(args) => summary::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Accuracy(args) => accuracy::run(args),
         Command::Bench(args) => bench::run(args),

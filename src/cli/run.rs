@@ -2,19 +2,20 @@
 //! positions, a JSON report and a summary table. With no arguments: the bundled clarinet recipe on the
 //! bundled sample recording, outputs under `out/`.
 
+use crate::devices::replay::ReplayDevice;
 use crate::frame::SensorFrame;
 use crate::recordings::{self, Recording};
 use crate::script::Recipe;
+use crate::session::batch::{self, BatchPart, BatchRun, Shard};
+use crate::session::run_loop::{self, LoopEnd, LoopEvent, LoopObserver, LoopOptions};
 use crate::session::{Mode, Session, SessionOptions};
 use crate::sinks::{BvhSink, PositionsCsv, ReportJson, RunSummary};
 use crate::skeleton::Skeleton;
 use crate::solver::SolverMode;
-use anyhow::Context;
 use clap::Args;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
@@ -100,7 +101,9 @@ pub struct RunArgs {
     /// Parallel jobs for a batch.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
-    /// Process only shard K of N of the batch (1-based, e.g. 2/8), by sorted path: for job arrays.
+    /// Process only shard K of N of the batch (1-based, e.g. 2/8; or `slurm`, or `kubernetes/N`: the
+    /// shard from the job array's index variable), dealt round-robin by sorted path; merge the
+    /// shards' parts with `primo summary DIR` (docs/batch.md).
     #[arg(long)]
     pub shard: Option<String>,
     /// Process at most this many frames of each recording.
@@ -218,13 +221,16 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     let units = super::parse_units_arg(args.units.as_deref())?;
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
 
-    let mut recordings = args.recording.clone();
-    recordings.sort();
-    recordings.dedup();
-    if let Some(shard) = &args.shard {
-        let (k, n) = parse_shard(shard)?;
-        recordings = recordings.into_iter().enumerate().filter(|(i, _)| i % n == k - 1).map(|(_, p)| p).collect();
-        eprintln!("shard {k}/{n}: {} recording(s)", recordings.len());
+    let shard = args
+        .shard
+        .as_deref()
+        .map(|s| Shard::parse(s, |v| std::env::var(v).ok()))
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let batch_recordings = batch::assign(&args.recording, None).map_err(anyhow::Error::msg)?.len();
+    let recordings = batch::assign(&args.recording, shard).map_err(anyhow::Error::msg)?;
+    if let Some(s) = shard {
+        eprintln!("shard {}/{}: {} of {batch_recordings} recording(s)", s.k, s.n, recordings.len());
     }
     let batch = recordings.len() > 1 || args.out_dir.is_some();
     if batch && args.view.is_some() {
@@ -237,7 +243,7 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         .iter()
         .map(|r| {
             if let Some(dir) = &args.out_dir {
-                let stem = r.file_stem().and_then(|s| s.to_str()).unwrap_or("recording");
+                let stem = batch::output_stem(r);
                 Job {
                     recording: r.clone(),
                     html: args.html.as_ref().map(|_| dir.join(format!("{stem}.html"))),
@@ -270,9 +276,11 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         run_recording(&args, &skeleton, &recipe_path, &search_dirs, mode, job, progress)
     };
     let mut failed = 0;
+    let mut part = BatchPart::new(shard, &recipe_path, batch_recordings);
     let mut report = |job: &Job, result: anyhow::Result<RunOutcome>| match result {
         Ok((summary, seconds, notes, viewer)) => {
             print_summary(&job.recording, &summary, seconds, &notes);
+            part.runs.push(BatchRun { recording: job.recording.clone(), error: None, seconds, summary });
             // The summary first, then the viewer keeps showing the last frame until Ctrl-C.
             super::view::linger(viewer, stopped);
         }
@@ -280,11 +288,14 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
             failed += 1;
             // Reader errors name the recording themselves; others get its name in front.
             let (name, message) = (job.recording.display().to_string(), format!("{e:#}"));
-            if message.starts_with(&name) {
-                eprintln!("error: {message}");
-            } else {
-                eprintln!("error: {name}: {message}");
-            }
+            let message = if message.starts_with(&name) { message } else { format!("{name}: {message}") };
+            eprintln!("error: {message}");
+            part.runs.push(BatchRun {
+                recording: job.recording.clone(),
+                error: Some(message),
+                seconds: 0.0,
+                summary: RunSummary::default(),
+            });
         }
     };
     if jobs.len() <= 1 || args.jobs <= 1 {
@@ -297,6 +308,22 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
         let results: Vec<_> = pool.install(|| jobs.par_iter().map(|j| (j, run_one(j))).collect());
         for (job, result) in results {
             report(job, result);
+        }
+    }
+    if let Some(dir) = &args.out_dir {
+        let path = part.write(dir)?;
+        if shard.is_none() {
+            // Merged from the file, as the shards of a sharded batch are, so both give the same figures.
+            let merged = batch::merge(&[(path.clone(), BatchPart::read(&path)?)])?;
+            let summary = dir.join("summary.json");
+            batch::write_json_atomically(&summary, &merged)?;
+            eprintln!("batch summary: {}", summary.display());
+        } else {
+            eprintln!(
+                "batch part: {} (merge every shard's part with: primo summary {})",
+                path.display(),
+                dir.display()
+            );
         }
     }
     if failed > 0 {
@@ -340,17 +367,6 @@ pub fn filter_arg(text: Option<&str>) -> anyhow::Result<Option<crate::filter::Fi
 
 fn parse_up_arg(text: &str) -> Result<crate::skeleton::UpAxis, String> {
     recordings::parse_up_axis(text).ok_or_else(|| format!("'{text}' is not an up axis (X, Y or Z)"))
-}
-
-fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
-    let bad = || anyhow::anyhow!("--shard '{text}': use K/N with 1 <= K <= N, for example 2/8");
-    let (k, n) = text.split_once('/').ok_or_else(bad)?;
-    let k: usize = k.trim().parse().map_err(|_| bad())?;
-    let n: usize = n.trim().parse().map_err(|_| bad())?;
-    if k == 0 || n == 0 || k > n {
-        return Err(bad());
-    }
-    Ok((k, n))
 }
 
 /// What one recording's run gives: the summary, wall time, notes (recipe errors, missing sensors) and
@@ -406,7 +422,6 @@ fn run_recording(
         }
     }
     let rms_markers = super::calibrate::apply_for_run(&mut session, calibration.as_ref(), &recording)?;
-    let mut marker_rms = crate::calibrate::RmsStats::default();
     let skeleton = &session.skeleton.clone();
     let rate = if recording.rate_hz > 0.0 { recording.rate_hz } else { 100.0 };
     add_file_sinks(&mut session, skeleton, rate, job.bvh.as_deref(), job.positions.as_deref(), job.report.as_deref())?;
@@ -419,9 +434,7 @@ fn run_recording(
         rate,
         &job.recording.display().to_string(),
     )?;
-    let mut pacer = viewer.as_ref().map(|_| super::view::Pacer::new());
     let frames = args.frames.map_or(recording.frame_count(), |f| f.min(recording.frame_count()));
-    let names = sensor_names(&recording, session.recipe.current().sensor_aliases());
     let bar = progress.then(|| {
         let bar = indicatif::ProgressBar::new(frames as u64);
         bar.set_style(
@@ -430,40 +443,35 @@ fn run_recording(
         );
         bar
     });
-    let start = Instant::now();
-    let mut printed_errors = 0;
-    for f in 0..frames {
-        if stopped() {
-            eprintln!("stopped by Ctrl-C at frame {f}; completing the outputs");
-            break;
+    let recording = Arc::new(recording);
+    let uri = format!("replay:{}", job.recording.display());
+    // Offline the recording is replayed without pacing; under the viewer at its own rate, so the
+    // browser shows the motion as it was performed.
+    let mut device = match &viewer {
+        Some(_) => {
+            let mut d = ReplayDevice::shared(&uri, recording.clone(), 1.0, false)?;
+            d.set_spin(std::time::Duration::ZERO);
+            d
         }
-        let frame = frame_of(&recording, &names, session.recipe.current().sensor_aliases(), f);
-        if let Some(pacer) = &mut pacer {
-            pacer.wait_for(frame.time_s);
-        }
-        session.process(&frame).with_context(|| format!("frame {f}"))?;
-        marker_rms.push(super::calibrate::frame_rms(&session, &rms_markers, &recording, f));
-        for e in session.errors.iter().skip(printed_errors) {
-            eprintln!("recipe error (frame {f}): {e}");
-        }
-        printed_errors = session.errors.len();
-        for m in session.messages.drain(..) {
-            eprintln!("frame {f}: {m}");
-        }
-        for log in session.recipe.current_mut().take_logs() {
-            eprintln!("recipe: {log}");
-        }
-        if let Some(bar) = &bar {
-            if f % 16 == 0 {
-                bar.set_position(f as u64);
-            }
-        }
-    }
-    if let Some(bar) = bar {
+        None => ReplayDevice::unpaced(&uri, recording.clone()),
+    };
+    let mut observer = CliObserver {
+        bar,
+        live: false,
+        calibration: (!rms_markers.is_empty()).then_some((&rms_markers[..], &*recording)),
+        marker_rms: crate::calibrate::RmsStats::default(),
+    };
+    let options = LoopOptions { max_frames: Some(frames as u64), ..LoopOptions::default() };
+    let outcome = run_loop::run(&mut session, &mut device, &options, &mut observer)?;
+    if let Some(bar) = observer.bar.take() {
         bar.finish_and_clear();
     }
+    if outcome.end == LoopEnd::Stopped {
+        eprintln!("stopped by Ctrl-C at frame {}; completing the outputs", outcome.frames);
+    }
+    let marker_rms = observer.marker_rms;
     session.finish()?;
-    let seconds = start.elapsed().as_secs_f64();
+    let seconds = outcome.seconds;
     let mut notes: Vec<String> = session.sinks().map(|s| s.describe()).collect();
     if let (Some(html), Some(report_path)) = (&job.html, &job.report) {
         let report = crate::plot::Report::from_path(report_path)?;
@@ -507,25 +515,6 @@ fn run_recording(
         ));
     }
     Ok((session.summary.clone(), seconds, notes, viewer))
-}
-
-/// The sensor names of the frames: the recording's, then the recipe's aliases (`sensor_alias(a, b)`
-/// makes sensor `b` of the recording also visible as `a`).
-fn sensor_names(recording: &Recording, aliases: &[(String, String)]) -> Arc<[String]> {
-    let mut names = recording.sensor_names.clone();
-    for (alias, _) in aliases {
-        names.push(alias.clone());
-    }
-    names.into()
-}
-
-fn frame_of(recording: &Recording, names: &Arc<[String]>, aliases: &[(String, String)], f: usize) -> SensorFrame {
-    let mut samples = recording.frame(f).to_vec();
-    for (_, target) in aliases {
-        let s = recording.sensor_index(target).map(|i| recording.sample(f, i)).unwrap_or(recordings::Sample::MISSING);
-        samples.push(s);
-    }
-    SensorFrame { index: f as u64, time_s: recording.time_s(f), names: names.clone(), samples }
 }
 
 fn print_summary(recording: &Path, s: &RunSummary, seconds: f64, notes: &[String]) {
@@ -594,51 +583,17 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     add_osc_sink(&args, &mut session)?;
     let viewer = super::view::start_live(args.view.as_deref(), &args.viewer, &mut session, 0.0, &uri)?;
     eprintln!("{}: {}", uri, device.describe());
-    let start = Instant::now();
-    let mut latencies = LatencyHistogram::default();
-    let mut last_status = Instant::now();
-    let mut status_mark = StatusMark::default();
-    let mut printed_errors = 0;
-    // A frame is late when its posture comes out more than one mean frame interval after its samples
-    // arrived (the next frame is then, on average, already waiting).
-    let mut period = PeriodEstimate::default();
-    let mut late = 0u64;
-    loop {
-        if args.seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) || stopped() {
-            break;
-        }
-        let frame = match device.poll(std::time::Duration::from_millis(100)) {
-            Ok(Some(frame)) => frame,
-            Ok(None) => continue,
-            Err(e) if e.is_end_of_stream() => break,
-            Err(e) => return Err(e.into()),
-        };
-        let arrival = device.last_arrival().unwrap_or_else(Instant::now);
-        session.stages.acquire_us += arrival.elapsed().as_secs_f64() * 1e6;
-        period.add(arrival);
-        session.process(&frame)?;
-        let latency_s = arrival.elapsed().as_secs_f64();
-        latencies.add(latency_s * 1e6);
-        if period.seconds().is_some_and(|p| latency_s > p) {
-            late += 1;
-        }
-        for e in session.errors.iter().skip(printed_errors) {
-            eprintln!("\nrecipe error: {e}");
-        }
-        printed_errors = session.errors.len();
-        for m in session.messages.drain(..) {
-            eprintln!("\n{m}");
-        }
-        if !args.quiet && last_status.elapsed().as_secs_f64() >= 1.0 {
-            let seconds = last_status.elapsed().as_secs_f64();
-            last_status = Instant::now();
-            eprint!("\r{}   ", status_mark.line(&session, &latencies, seconds, late));
-        }
-    }
+    let mut observer = CliObserver { bar: None, live: !args.quiet, calibration: None, marker_rms: Default::default() };
+    let options = LoopOptions {
+        max_seconds: args.seconds,
+        status_every: (!args.quiet).then_some(std::time::Duration::from_secs(1)),
+        ..LoopOptions::default()
+    };
+    let outcome = run_loop::run(&mut session, device.as_mut(), &options, &mut observer)?;
     session.finish()?;
     super::view::linger(viewer, stopped);
-    let stats = device.stats();
-    let seconds = start.elapsed().as_secs_f64();
+    let (stats, seconds, late) = (outcome.device, outcome.seconds, outcome.late_frames);
+    let latencies = &outcome.latency;
     let n = latencies.count() as usize;
     let p50 = latencies.percentile(0.5);
     let p99 = latencies.percentile(0.99);
@@ -660,7 +615,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         per(st.recipe_us),
         per(st.solve_us),
         per(st.sinks_us),
-        period.seconds().map(|p| format!(", {:.2} ms", p * 1e3)).unwrap_or_default()
+        outcome.period_s.map(|p| format!(", {:.2} ms", p * 1e3)).unwrap_or_default()
     );
     if session.osc_sent() > 0 || session.osc_unsent > 0 {
         println!("  osc_send: {} message(s) sent, {} without a target", session.osc_sent(), session.osc_unsent);
@@ -672,130 +627,41 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The stream's mean frame interval, from the arrival clock (the device's own clock need not run at
-/// wall-clock speed: an emulator may replay a 100 Hz take at 240 Hz). Known after 64 frames.
-#[derive(Default)]
-struct PeriodEstimate {
-    first: Option<Instant>,
-    last: Option<Instant>,
-    frames: u64,
+/// What `primo run` does around each frame: the progress bar, the calibrated markers' RMS, and
+/// printing what the session says (on a live run after the status line's carriage return).
+struct CliObserver<'a> {
+    bar: Option<indicatif::ProgressBar>,
+    live: bool,
+    /// The calibrated markers and the recording they are measured on.
+    calibration: Option<(&'a [crate::calibrate::Marker], &'a Recording)>,
+    marker_rms: crate::calibrate::RmsStats,
 }
 
-impl PeriodEstimate {
-    fn add(&mut self, arrival: Instant) {
-        self.first.get_or_insert(arrival);
-        self.last = Some(arrival);
-        self.frames += 1;
-    }
-    fn seconds(&self) -> Option<f64> {
-        match (self.first, self.last) {
-            (Some(first), Some(last)) if self.frames >= 64 => {
-                Some(last.saturating_duration_since(first).as_secs_f64() / (self.frames - 1) as f64)
-            }
-            _ => None,
+impl LoopObserver for CliObserver<'_> {
+    fn after_frame(&mut self, session: &mut Session, frame: &SensorFrame, _process_us: f64) -> anyhow::Result<()> {
+        if let Some((markers, recording)) = self.calibration {
+            self.marker_rms.push(crate::session::trial::frame_rms(session, markers, recording, frame.index as usize));
         }
-    }
-}
-
-/// The live status line: counters since the previous line, so the figures are for the last second.
-#[derive(Default)]
-struct StatusMark {
-    frames: usize,
-    stages: crate::session::StageCounters,
-    latencies: LatencyHistogram,
-}
-
-impl StatusMark {
-    fn line(&mut self, session: &Session, latencies: &LatencyHistogram, seconds: f64, late: u64) -> String {
-        let n = latencies.count() as usize;
-        let new = n.saturating_sub(self.frames).max(1) as f64;
-        let st = &session.stages;
-        let old = &self.stages;
-        let p99 = latencies.since(&self.latencies).percentile(0.99);
-        let line = format!(
-            "{n} frames  {:.0} fps  latency p99 {:.0} us  per frame: acquire {:.0} recipe {:.0} solve {:.0} sinks {:.0} us  late {late}  recipe generation {}{}",
-            (n - self.frames.min(n)) as f64 / seconds.max(1e-9),
-            if p99.is_finite() { p99 } else { 0.0 },
-            (st.acquire_us - old.acquire_us) / new,
-            (st.recipe_us - old.recipe_us) / new,
-            (st.solve_us - old.solve_us) / new,
-            (st.sinks_us - old.sinks_us) / new,
-            session.recipe.generation(),
-            if session.errors.is_empty() { String::new() } else { format!("  errors {}", session.errors.len()) },
-        );
-        self.frames = n;
-        self.stages = st.clone();
-        self.latencies.clone_from(latencies);
-        line
-    }
-}
-
-/// Latencies in 1 µs bins up to 20 ms, then 1 ms bins up to 2 s (longer ones share the last bin):
-/// percentiles at 1 µs resolution where it matters, in constant memory however long the
-/// performance lasts.
-#[derive(Clone)]
-struct LatencyHistogram {
-    bins: Vec<u32>,
-    max_us: f64,
-}
-
-const FINE_BINS: usize = 20_000;
-const LATENCY_BINS: usize = FINE_BINS + 1_980;
-
-/// The bin of a latency in microseconds, and the upper edge of a bin.
-fn latency_bin(us: f64) -> usize {
-    if !(us.is_finite() && us > 0.0) {
-        0
-    } else if us < FINE_BINS as f64 {
-        us as usize
-    } else {
-        (FINE_BINS + ((us - FINE_BINS as f64) / 1000.0) as usize).min(LATENCY_BINS - 1)
-    }
-}
-
-fn latency_bin_top_us(bin: usize) -> f64 {
-    if bin < FINE_BINS {
-        (bin + 1) as f64
-    } else {
-        (FINE_BINS + (bin - FINE_BINS + 1) * 1000) as f64
-    }
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        LatencyHistogram { bins: vec![0; LATENCY_BINS], max_us: f64::NAN }
-    }
-}
-
-impl LatencyHistogram {
-    fn add(&mut self, us: f64) {
-        let bin = latency_bin(us);
-        self.bins[bin] = self.bins[bin].saturating_add(1);
-        self.max_us = if self.max_us.is_nan() { us } else { self.max_us.max(us) };
-    }
-    fn count(&self) -> u64 {
-        self.bins.iter().map(|&c| u64::from(c)).sum()
-    }
-    /// The value below which a share `p` of the latencies lie (the upper edge of its bin).
-    fn percentile(&self, p: f64) -> f64 {
-        let total = self.count();
-        if total == 0 {
-            return f64::NAN;
-        }
-        let rank = ((total - 1) as f64 * p).round() as u64;
-        let mut seen = 0u64;
-        for (us, &c) in self.bins.iter().enumerate() {
-            seen += u64::from(c);
-            if seen > rank {
-                return if us == LATENCY_BINS - 1 { self.max_us } else { latency_bin_top_us(us).min(self.max_us) };
+        if let Some(bar) = &self.bar {
+            if frame.index % 16 == 0 {
+                bar.set_position(frame.index);
             }
         }
-        self.max_us
+        Ok(())
     }
-    /// The latencies added since `earlier` (a copy of this histogram taken then).
-    fn since(&self, earlier: &LatencyHistogram) -> LatencyHistogram {
-        let bins = self.bins.iter().zip(&earlier.bins).map(|(a, b)| a.saturating_sub(*b)).collect();
-        LatencyHistogram { bins, max_us: self.max_us }
+    fn event(&mut self, frame: u64, event: LoopEvent<'_>) {
+        let lead = if self.live { "\n" } else { "" };
+        match event {
+            LoopEvent::RecipeError(e) => eprintln!("{lead}recipe error (frame {frame}): {e}"),
+            LoopEvent::Message(m) => eprintln!("{lead}frame {frame}: {m}"),
+            LoopEvent::Log(l) => eprintln!("{lead}recipe: {l}"),
+        }
+    }
+    fn status(&mut self, line: &str) {
+        eprint!("\r{line}   ");
+    }
+    fn should_stop(&self) -> bool {
+        stopped()
     }
 }
 
@@ -811,31 +677,4 @@ pub fn prior_arg(path: Option<&Path>) -> anyhow::Result<Option<std::sync::Arc<cr
         Ok(std::sync::Arc::new(crate::prior::PriorData::load(&p)?))
     })
     .transpose()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn latency_percentiles_from_the_histogram() {
-        let mut h = LatencyHistogram::default();
-        // 1..=1000 µs once each, and ten frames of 50 ms.
-        for us in 1..=1000 {
-            h.add(us as f64 + 0.5);
-        }
-        for _ in 0..10 {
-            h.add(50_000.0);
-        }
-        assert_eq!(h.count(), 1010);
-        // Rank round(1009 * 0.5) = 505 (0-based) is the 506th value, 506.5 µs, in the bin [506, 507).
-        assert_eq!(h.percentile(0.5), 507.0);
-        // The 1 % above 1 ms are the 50 ms frames: p99 lands in their 1 ms bin, capped by the max.
-        assert_eq!(h.percentile(0.995), 50_000.0);
-        assert_eq!(h.max_us, 50_000.0);
-        let earlier = h.clone();
-        h.add(10.0);
-        assert_eq!(h.since(&earlier).count(), 1);
-        assert_eq!(h.since(&earlier).percentile(0.99), 11.0);
-    }
 }

@@ -9,7 +9,7 @@ use anyhow::Context;
 use clap::Args;
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// What the viewer draws besides the body, and where its page lives (shared by `run --view` and
 /// `view`).
@@ -138,33 +138,6 @@ pub fn start_live(
     session.add_sink(Box::new(sink));
     eprintln!("viewer: {} (loopback only)", server.url());
     Ok(Some(server))
-}
-
-/// Paces a recording at its own rate while a browser watches (without a viewer a recording is
-/// solved as fast as it goes). Sleeps only: a session slower than real time is never held back.
-pub struct Pacer {
-    start: Instant,
-    first_time_s: Option<f64>,
-}
-
-impl Pacer {
-    pub fn new() -> Self {
-        Pacer { start: Instant::now(), first_time_s: None }
-    }
-    /// Waits until wall-clock time catches up with the frame's time.
-    pub fn wait_for(&mut self, time_s: f64) {
-        let t0 = *self.first_time_s.get_or_insert(time_s);
-        let due = Duration::from_secs_f64((time_s - t0).clamp(0.0, 1e6));
-        if let Some(wait) = due.checked_sub(self.start.elapsed()) {
-            std::thread::sleep(wait);
-        }
-    }
-}
-
-impl Default for Pacer {
-    fn default() -> Self {
-        Self::new()
-    }
 }
 
 /// After a viewed session: keeps serving the last frame until `stopped()` (Ctrl-C).

@@ -15,6 +15,10 @@
 //! `time_s` is the recording's own time (continuing to grow across loops), the stream index counts
 //! every delivered frame. Without `loop`, the poll after the last frame returns
 //! [`DeviceError::EndOfStream`].
+//!
+//! An offline run is the same device with pacing off ([`ReplayDevice::unpaced`]): every frame is
+//! returned at once, so offline and online sessions go through one frame loop
+//! ([`crate::session::run_loop`]) and differ only in pacing and in the solver's budget.
 
 use super::{Device, DeviceError, DeviceOptions, DeviceStats, Uri};
 use crate::frame::SensorFrame;
@@ -32,9 +36,12 @@ pub const DEFAULT_SPIN_US: u64 = 1000;
 /// A recording played at its own rate.
 pub struct ReplayDevice {
     uri: String,
-    recording: Recording,
+    /// Shared, so an offline caller can keep reading the recording (calibration RMS, truth) while
+    /// the loop replays it.
+    recording: Arc<Recording>,
     names: Arc<[String]>,
-    speed: f64,
+    /// Playback speed factor; `None`: not paced (offline, as fast as the consumer polls).
+    speed: Option<f64>,
     looping: bool,
     /// The spinning end of each wait.
     spin: Duration,
@@ -48,6 +55,11 @@ pub struct ReplayDevice {
 impl ReplayDevice {
     /// Replays `recording`; `uri` is used in messages only.
     pub fn new(uri: &str, recording: Recording, speed: f64, looping: bool) -> Result<Self, DeviceError> {
+        Self::shared(uri, Arc::new(recording), speed, looping)
+    }
+
+    /// Replays a shared recording at `speed` times its rate.
+    pub fn shared(uri: &str, recording: Arc<Recording>, speed: f64, looping: bool) -> Result<Self, DeviceError> {
         if !(speed.is_finite() && speed > 0.0) {
             return Err(DeviceError::uri(uri, format!("speed {speed}: must be a positive factor")));
         }
@@ -57,8 +69,18 @@ impl ReplayDevice {
         if recording.frame_count() == 0 {
             return Err(DeviceError::open(uri, "recording has no frames"));
         }
+        Ok(Self::build(uri, recording, Some(speed), looping))
+    }
+
+    /// Every frame of the recording, once, without waiting: the offline run. A recording without a
+    /// rate is accepted here (its frames all have time 0, as the readers give them).
+    pub fn unpaced(uri: &str, recording: Arc<Recording>) -> Self {
+        Self::build(uri, recording, None, false)
+    }
+
+    fn build(uri: &str, recording: Arc<Recording>, speed: Option<f64>, looping: bool) -> Self {
         let names: Arc<[String]> = recording.sensor_names.clone().into();
-        Ok(ReplayDevice {
+        ReplayDevice {
             uri: uri.to_string(),
             recording,
             names,
@@ -69,7 +91,7 @@ impl ReplayDevice {
             next: 0,
             frames: 0,
             last_arrival: None,
-        })
+        }
     }
 
     /// Parses `replay:FILE?speed=S&loop=1` and reads the file.
@@ -101,9 +123,9 @@ impl ReplayDevice {
         &self.recording
     }
 
-    /// Seconds after the start at which stream frame `k` is due.
-    fn due_s(&self, k: u64) -> f64 {
-        k as f64 / (self.recording.rate_hz * self.speed)
+    /// Seconds after the start at which stream frame `k` is due (paced replays).
+    fn due_s(&self, k: u64, speed: f64) -> f64 {
+        k as f64 / (self.recording.rate_hz * speed)
     }
 }
 
@@ -118,24 +140,30 @@ impl Device for ReplayDevice {
             return Err(DeviceError::EndOfStream { uri: self.uri.clone() });
         }
         let now = Instant::now();
-        let start = *self.start.get_or_insert(now);
-        let due = start + Duration::from_secs_f64(self.due_s(self.next));
-        if due > now {
-            if due > now + timeout {
-                super::sleep_until(now + timeout);
-                return Ok(None);
+        let mut arrival = now;
+        if let Some(speed) = self.speed {
+            let start = *self.start.get_or_insert(now);
+            let due = start + Duration::from_secs_f64(self.due_s(self.next, speed));
+            if due > now {
+                if due > now + timeout {
+                    super::sleep_until(now + timeout);
+                    return Ok(None);
+                }
+                super::pace_until(due, self.spin);
+                arrival = due;
             }
-            super::pace_until(due, self.spin);
         }
         let k = self.next;
         let frame = (k % count) as usize;
         let lap = k / count;
         let mut f = SensorFrame::from_recording(&self.recording, &self.names, frame);
         f.index = k;
-        f.time_s = (lap as f64 * count as f64 + frame as f64) / self.recording.rate_hz;
+        if lap > 0 {
+            f.time_s = (lap as f64 * count as f64 + frame as f64) / self.recording.rate_hz;
+        }
         self.next += 1;
         self.frames += 1;
-        self.last_arrival = Some(due.max(now));
+        self.last_arrival = Some(arrival);
         Ok(Some(f))
     }
 
@@ -145,12 +173,12 @@ impl Device for ReplayDevice {
 
     fn describe(&self) -> String {
         format!(
-            "replay {} ({} sensors, {} frames at {} Hz, speed {}{})",
+            "replay {} ({} sensors, {} frames at {} Hz, {}{})",
             self.uri.trim_start_matches("replay:"),
             self.names.len(),
             self.recording.frame_count(),
             self.recording.rate_hz,
-            self.speed,
+            self.speed.map_or("not paced".to_string(), |s| format!("speed {s}")),
             if self.looping { ", looping" } else { "" }
         )
     }

@@ -10,6 +10,7 @@
 //! Every metric is a free function on plain arrays (`positions[frame][joint]`) so that it can be
 //! tested on synthetic data, independently of the solver.
 
+use crate::devices::replay::ReplayDevice;
 use crate::filter::{FilterConfig, FilterSpec};
 use crate::frame::Sample;
 use crate::frame::SensorFrame;
@@ -18,6 +19,7 @@ use crate::posture::Posture;
 use crate::recordings::{MotionClip, Recording};
 use crate::rig::guess_up_axis;
 use crate::script::Recipe;
+use crate::session::run_loop::{self, LoopObserver, LoopOptions};
 use crate::session::{Mode, Session, SessionOptions};
 use crate::skeleton::{aliases::apply_builtin_aliases, Skeleton, UpAxis};
 use crate::solver::SolverMode;
@@ -27,7 +29,6 @@ use glam::{DQuat, DVec3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 /// What to evaluate.
 #[derive(Debug, Clone, PartialEq)]
@@ -354,10 +355,6 @@ fn solve(
     filter: Option<&FilterConfig>,
 ) -> anyhow::Result<Solved> {
     let recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let aliases = recipe.sensor_aliases().to_vec();
-    let mut names = rec.sensor_names.clone();
-    names.extend(aliases.iter().map(|(a, _)| a.clone()));
-    let names: Arc<[String]> = names.into();
     let session_options = SessionOptions {
         mode: Mode::Offline { iterations: options.iterations.max(1) },
         up,
@@ -371,44 +368,15 @@ fn solve(
         session.set_prior(prior.clone())?;
     }
     let used = session.filter_config().clone();
-    let filtered;
-    let rec = if used.has_lowpass() {
-        let mut copy = rec.clone();
-        used.apply_offline(&mut copy);
-        filtered = copy;
-        &filtered
-    } else {
-        rec
-    };
-    let mut postures = Vec::with_capacity(rec.frame_count());
-    // priority -> (frames with active tasks, frames within tolerance, largest residual, sum of the
-    // per-frame largest residuals)
-    let mut levels: BTreeMap<u32, (usize, usize, f64, f64)> = BTreeMap::new();
-    let t0 = Instant::now();
-    for f in 0..rec.frame_count() {
-        let mut samples = rec.frame(f).to_vec();
-        for (_, target) in &aliases {
-            samples.push(rec.sensor_index(target).map(|i| rec.sample(f, i)).unwrap_or(Sample::MISSING));
-        }
-        let frame = SensorFrame { index: f as u64, time_s: rec.time_s(f), names: names.clone(), samples };
-        let report = session.process(&frame)?;
-        let mut per_level: BTreeMap<u32, (bool, f64)> = BTreeMap::new();
-        for t in report.tasks.iter().filter(|t| t.active) {
-            let e = per_level.entry(t.priority).or_insert((true, 0.0));
-            e.0 &= t.within_tolerance;
-            e.1 = e.1.max(t.residual);
-        }
-        for (p, (ok, worst)) in per_level {
-            let e = levels.entry(p).or_insert((0, 0, 0.0, 0.0));
-            e.0 += 1;
-            e.1 += ok as usize;
-            e.2 = e.2.max(worst);
-            e.3 += worst;
-        }
-        postures.push(session.posture.clone());
+    let mut replayed = rec.clone();
+    if used.has_lowpass() {
+        used.apply_offline(&mut replayed);
     }
-    let seconds = t0.elapsed().as_secs_f64();
-    let fps = if seconds > 0.0 { rec.frame_count() as f64 / seconds } else { 0.0 };
+    let mut device = ReplayDevice::unpaced("replay:truth", Arc::new(replayed));
+    let mut observer = EvalObserver { postures: Vec::with_capacity(rec.frame_count()), levels: BTreeMap::new() };
+    let outcome = run_loop::run(&mut session, &mut device, &LoopOptions::default(), &mut observer)?;
+    let fps = if outcome.seconds > 0.0 { outcome.frames as f64 / outcome.seconds } else { 0.0 };
+    let EvalObserver { postures, levels } = observer;
     let levels = levels
         .into_iter()
         .map(|(priority, (frames, ok, max, sum))| LevelShare {
@@ -421,6 +389,33 @@ fn solve(
         .collect();
     let prior_us = session.prior().filter(|p| p.queries > 0).map(|p| p.query_us / p.queries as f64);
     Ok((postures, levels, fps, session.errors.len(), used, prior_us))
+}
+
+/// Keeps every solved posture and, per priority level, (frames with active tasks, frames within
+/// tolerance, largest residual, sum of the per-frame largest residuals).
+struct EvalObserver {
+    postures: Vec<Posture>,
+    levels: BTreeMap<u32, (usize, usize, f64, f64)>,
+}
+
+impl LoopObserver for EvalObserver {
+    fn after_frame(&mut self, session: &mut Session, _frame: &SensorFrame, _process_us: f64) -> anyhow::Result<()> {
+        let mut per_level: BTreeMap<u32, (bool, f64)> = BTreeMap::new();
+        for t in session.report().tasks.iter().filter(|t| t.active) {
+            let e = per_level.entry(t.priority).or_insert((true, 0.0));
+            e.0 &= t.within_tolerance;
+            e.1 = e.1.max(t.residual);
+        }
+        for (p, (ok, worst)) in per_level {
+            let e = self.levels.entry(p).or_insert((0, 0, 0.0, 0.0));
+            e.0 += 1;
+            e.1 += ok as usize;
+            e.2 = e.2.max(worst);
+            e.3 += worst;
+        }
+        self.postures.push(session.posture.clone());
+        Ok(())
+    }
 }
 
 /// World positions and orientations of every joint on every frame: `[frame][joint]`.

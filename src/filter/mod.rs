@@ -181,6 +181,21 @@ impl FilterConfig {
         let any = self.rules.iter().rev().find(|(s, _)| s == "*");
         own.or(any).map_or(FilterSpec::None, |(_, spec)| *spec)
     }
+    /// The rules with each sensor alias (`(alias, sensor)`, from the recipe's `sensor_alias`) read as
+    /// the sensor it stands for: frames carry the device's names only, so a rule written for an alias
+    /// must name the device's sensor to reach it. A sensor's own rule wins over its alias's.
+    pub fn through_aliases(&self, aliases: &[(String, String)]) -> FilterConfig {
+        let mut out = FilterConfig::default();
+        for (name, spec) in &self.rules {
+            let target = aliases.iter().find(|(a, _)| a.eq_ignore_ascii_case(name)).map(|(_, s)| s);
+            match target {
+                Some(sensor) if self.rules.iter().any(|(s, _)| s.eq_ignore_ascii_case(sensor)) => {}
+                Some(sensor) => out.rules.push((sensor.clone(), *spec)),
+                None => out.rules.push((name.clone(), *spec)),
+            }
+        }
+        out
+    }
     /// True when no sensor is filtered.
     pub fn is_empty(&self) -> bool {
         self.rules.iter().all(|(_, s)| s.is_none())
@@ -244,5 +259,15 @@ mod tests {
         assert!(!c.is_empty());
         assert!(FilterConfig::default().is_empty());
         assert_eq!(FilterConfig::default().spec_for("x"), FilterSpec::None);
+        // A rule for an alias reaches the sensor behind it, unless that sensor has its own.
+        let aliases = [("top".to_string(), "CLAR_TOP".to_string()), ("hand".to_string(), "RHAND".to_string())];
+        let mut r = FilterConfig::default();
+        r.set("TOP", FilterSpec::lowpass_default());
+        r.set("hand", FilterSpec::lowpass_default());
+        r.set("rhand", FilterSpec::None);
+        let resolved = r.through_aliases(&aliases);
+        assert_eq!(resolved.spec_for("clar_top"), FilterSpec::lowpass_default());
+        assert_eq!(resolved.spec_for("top"), FilterSpec::None);
+        assert_eq!(resolved.spec_for("RHAND"), FilterSpec::None);
     }
 }

@@ -1,4 +1,5 @@
-//! The frame loop: one sensor frame in, one solved posture out to every sink.
+//! A session: one sensor frame in, one solved posture out to every sink. [`run_loop`] is the one
+//! loop that feeds it frames from any device (a recording is a `replay:` device), for every command.
 //!
 //! One frame of a session (see `ARCHITECTURE.md`): reload the recipe if its files changed (at the
 //! frame boundary, keeping the posture), filter the sensors (the One Euro rules of the recipe's
@@ -8,6 +9,9 @@
 //! the posture and the solve report to every sink. A recipe error never stops the session: the error
 //! is kept for display, the last good goals stay, and the frame is solved.
 
+pub mod batch;
+pub mod live;
+pub mod run_loop;
 pub mod trial;
 
 use crate::filter::{FilterConfig, OneEuroBank};
@@ -85,6 +89,8 @@ pub struct Session {
     pub stages: StageCounters,
     /// Recipe errors seen (file:line:col: message), newest last; at most 100 kept.
     pub errors: Vec<String>,
+    /// Errors dropped from the front of `errors` to keep it bounded.
+    errors_dropped: u64,
     /// Messages from successful reloads ("reloaded, generation 3").
     pub messages: Vec<String>,
     frames: u64,
@@ -98,6 +104,8 @@ pub struct Session {
     /// The One Euro filters of the sensors, and the filtered copy of the frame they write.
     one_euro: OneEuroBank,
     filtered: Option<SensorFrame>,
+    /// The filter rules in force, with the recipe's sensor aliases resolved.
+    filters: FilterConfig,
     /// The pose prior (`--prior`), used while the recipe calls `prior(...)`.
     prior: Option<crate::prior::PriorRuntime>,
     prior_warned: bool,
@@ -130,6 +138,7 @@ impl Session {
             summary: RunSummary::default(),
             stages: StageCounters::default(),
             errors: Vec::new(),
+            errors_dropped: 0,
             messages: Vec::new(),
             frames: 0,
             last_time_s: None,
@@ -138,6 +147,7 @@ impl Session {
             osc_unsent: 0,
             one_euro: OneEuroBank::default(),
             filtered: None,
+            filters: FilterConfig::default(),
             prior: None,
             prior_warned: false,
             locked: Vec::new(),
@@ -184,12 +194,17 @@ impl Session {
     /// Offline callers apply its `lowpass` rules to the recording before the first frame
     /// ([`FilterConfig::apply_offline`]); the session applies its `one_euro` rules to every frame.
     pub fn filter_config(&self) -> &FilterConfig {
-        self.options.filter.as_ref().unwrap_or_else(|| self.recipe.current().filters())
+        &self.filters
     }
 
     /// Rebuilds the One Euro bank when the rules changed (start, hot reload).
     fn refresh_filters(&mut self) {
-        let config = self.filter_config().clone();
+        let recipe = self.recipe.current();
+        self.filters = match &self.options.filter {
+            Some(f) => f.clone(),
+            None => recipe.filters().through_aliases(recipe.sensor_aliases()),
+        };
+        let config = self.filters.clone();
         if *self.one_euro.config() == config && self.frames > 0 {
             return;
         }
@@ -297,7 +312,7 @@ impl Session {
             copy
         };
         if let Err(e) = self.recipe.current_mut().on_frame(frame, &mut self.tasks, &self.skeleton) {
-            push_bounded(&mut self.errors, e.to_string());
+            push_bounded((&mut self.errors, &mut self.errors_dropped), e.to_string());
         }
         let time_s = frame.time_s;
         let dt = match self.last_time_s {
@@ -312,7 +327,7 @@ impl Session {
             (&self.skeleton, &self.posture, &self.locked),
             &mut self.tasks,
             (time_s, self.options.up),
-            (&mut self.errors, &mut self.messages),
+            (&mut self.errors, &mut self.errors_dropped, &mut self.messages),
         );
         self.tasks.advance_ramps(dt);
         let t2 = Instant::now();
@@ -368,7 +383,12 @@ impl Session {
     }
 
     fn push_error(&mut self, e: String) {
-        push_bounded(&mut self.errors, e);
+        push_bounded((&mut self.errors, &mut self.errors_dropped), e);
+    }
+
+    /// Recipe errors since the start, including those no longer kept in `errors`.
+    pub fn errors_total(&self) -> u64 {
+        self.errors_dropped + self.errors.len() as u64
     }
 
     /// Applies a calibration before the first solved frame: the subject skeleton replaces the
@@ -415,12 +435,12 @@ fn update_prior(
     (skeleton, posture, locked): (&Skeleton, &Posture, &[bool]),
     tasks: &mut TaskSet,
     (time_s, up): (f64, UpAxis),
-    (errors, messages): (&mut Vec<String>, &mut Vec<String>),
+    (errors, dropped, messages): (&mut Vec<String>, &mut u64, &mut Vec<String>),
 ) {
     match (request, prior) {
         (Some(request), Some(prior)) => {
             if let Err(e) = prior.update(skeleton, tasks, posture, locked, time_s, up, request) {
-                push_bounded(errors, format!("prior: {e}"));
+                push_bounded((errors, dropped), format!("prior: {e}"));
             }
         }
         (Some(_), None) if !*warned => {
@@ -434,10 +454,11 @@ fn update_prior(
     }
 }
 
-/// Keeps the newest 100 recipe errors.
-fn push_bounded(errors: &mut Vec<String>, e: String) {
+/// Keeps the newest 100 recipe errors, counting those it drops.
+fn push_bounded((errors, dropped): (&mut Vec<String>, &mut u64), e: String) {
     if errors.len() >= 100 {
         errors.remove(0);
+        *dropped += 1;
     }
     errors.push(e);
 }

@@ -3,15 +3,16 @@
 //! a [`Session`], so they live with the session rather than in [`crate::calibrate`], which the
 //! session itself uses.
 
+use super::run_loop::{self, LoopObserver, LoopOptions};
 use super::Session;
 use crate::calibrate::{self, CalibrationResult, Marker, RmsStats};
+use crate::devices::replay::ReplayDevice;
 use crate::frame::SensorFrame;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::recordings::Recording;
 use anyhow::Context;
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Instant;
 
 /// What [`run_trial`] measured over its time window.
 pub struct TrialStats {
@@ -34,55 +35,91 @@ pub fn run_trial(
     window: (f64, f64),
     csv: Option<&Path>,
 ) -> anyhow::Result<TrialStats> {
-    let names: Arc<[String]> = trial.sensor_names.clone().into();
-    let all_idx = calibrate::sensor_indices(trial, markers);
-    let idx = calibrate::sensor_indices(trial, counted);
     let slack = if trial.rate_hz > 0.0 { 0.5 / trial.rate_hz } else { 1e-9 };
-    let mut fk = FkBuffer::new(&session.skeleton);
-    let mut stats = RmsStats::default();
-    let mut solve_s = 0.0;
-    let mut solved = 0usize;
-    let (mut first_s, mut last_s) = (f64::NAN, f64::NAN);
-    let mut rows = String::from("frame,time_s,rms_m,markers\n");
-    for f in 0..trial.frame_count() {
-        if f == 0 {
-            let measured = calibrate::measured(trial, 0, &all_idx);
-            let skeleton = session.skeleton.clone();
-            calibrate::fit_root(&skeleton, &mut session.posture, markers, &measured);
-        }
-        let frame = SensorFrame::from_recording(trial, &names, f);
-        let t = frame.time_s;
-        let inside = t >= window.0 - slack && t <= window.1 + slack;
-        let start = Instant::now();
-        session
-            .process(&frame)
-            .with_context(|| format!("{}: frame {f}", trial.metadata.get("file").map_or("trial", |s| s)))?;
-        let elapsed = start.elapsed().as_secs_f64();
-        if !inside {
-            continue;
-        }
-        solve_s += elapsed;
-        solved += 1;
-        if first_s.is_nan() {
-            first_s = t;
-        }
-        last_s = t;
-        forward_kinematics(&session.skeleton, &session.posture, &mut fk);
-        let measured = calibrate::measured(trial, f, &idx);
-        let rms = calibrate::marker_rms_m(&fk, counted, &measured);
-        let n = measured.iter().filter(|m| m.is_some()).count();
-        if let Some(r) = rms {
-            rows.push_str(&format!("{f},{t:.6},{r:.6},{n}\n"));
-        }
-        stats.push(rms);
-    }
+    let mut observer = TrialObserver {
+        trial,
+        markers,
+        all_idx: calibrate::sensor_indices(trial, markers),
+        counted,
+        idx: calibrate::sensor_indices(trial, counted),
+        window: (window.0 - slack, window.1 + slack),
+        fk: FkBuffer::new(&session.skeleton),
+        stats: RmsStats::default(),
+        solve_us: 0.0,
+        solved: 0,
+        first_s: f64::NAN,
+        last_s: f64::NAN,
+        rows: String::from("frame,time_s,rms_m,markers\n"),
+    };
+    // A copy of the trial for the replay: the observer measures the postures against the caller's.
+    let uri = format!("replay:{}", trial.metadata.get("file").map_or("trial", |s| s));
+    let mut device = ReplayDevice::unpaced(&uri, Arc::new(trial.clone()));
+    run_loop::run(session, &mut device, &LoopOptions::default(), &mut observer)
+        .with_context(|| uri.trim_start_matches("replay:").to_string())?;
+    let o = observer;
     if let Some(path) = csv {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        std::fs::write(path, &rows).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, &o.rows).with_context(|| format!("writing {}", path.display()))?;
     }
-    Ok(TrialStats { rms: stats, fps: solved as f64 / solve_s.max(1e-12), first_s, last_s })
+    Ok(TrialStats {
+        rms: o.stats,
+        fps: o.solved as f64 / (o.solve_us * 1e-6).max(1e-12),
+        first_s: o.first_s,
+        last_s: o.last_s,
+    })
+}
+
+/// Aligns the root on the first frame and measures the frames inside the window.
+struct TrialObserver<'a> {
+    trial: &'a Recording,
+    markers: &'a [Marker],
+    all_idx: Vec<Option<usize>>,
+    counted: &'a [Marker],
+    idx: Vec<Option<usize>>,
+    /// Seconds, inclusive, slack included.
+    window: (f64, f64),
+    fk: FkBuffer,
+    stats: RmsStats,
+    solve_us: f64,
+    solved: usize,
+    first_s: f64,
+    last_s: f64,
+    rows: String,
+}
+
+impl LoopObserver for TrialObserver<'_> {
+    fn before_frame(&mut self, session: &mut Session, frame: &SensorFrame) -> anyhow::Result<()> {
+        if frame.index == 0 {
+            let measured = calibrate::measured(self.trial, 0, &self.all_idx);
+            let skeleton = session.skeleton.clone();
+            calibrate::fit_root(&skeleton, &mut session.posture, self.markers, &measured);
+        }
+        Ok(())
+    }
+
+    fn after_frame(&mut self, session: &mut Session, frame: &SensorFrame, process_us: f64) -> anyhow::Result<()> {
+        let (f, t) = (frame.index as usize, frame.time_s);
+        if t < self.window.0 || t > self.window.1 {
+            return Ok(());
+        }
+        self.solve_us += process_us;
+        self.solved += 1;
+        if self.first_s.is_nan() {
+            self.first_s = t;
+        }
+        self.last_s = t;
+        forward_kinematics(&session.skeleton, &session.posture, &mut self.fk);
+        let measured = calibrate::measured(self.trial, f, &self.idx);
+        let rms = calibrate::marker_rms_m(&self.fk, self.counted, &measured);
+        let n = measured.iter().filter(|m| m.is_some()).count();
+        if let Some(r) = rms {
+            self.rows.push_str(&format!("{f},{t:.6},{r:.6},{n}\n"));
+        }
+        self.stats.push(rms);
+        Ok(())
+    }
 }
 
 /// Applies a calibration to a new session and aligns its root to the trial's first frame; returns
