@@ -110,7 +110,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let recording = recordings::read_markers(&args.recording, units)?;
     let search_dirs = vec![project.join("scripts")];
-    let mut recipe = Recipe::load(&args.recipe, &skeleton, &search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut recipe = Recipe::load(&args.recipe, &skeleton, &search_dirs)?;
     let frames = match &args.frames {
         Some(f) => Some(parse_range::<usize>(f, "--frames")?),
         None => None,
@@ -215,14 +215,13 @@ fn evaluate_trial(
 ) -> anyhow::Result<()> {
     let project = super::project_dir();
     let trial = recordings::read_markers(trial_path, units)?;
-    let recipe =
-        Recipe::load(&args.recipe, skeleton, &[project.join("scripts")]).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let recipe = Recipe::load(&args.recipe, skeleton, &[project.join("scripts")])?;
     let options = SessionOptions {
         mode: Mode::Offline { iterations: args.iterations },
         up: trial.up,
         ..SessionOptions::default()
     };
-    let mut session = Session::new(result.skeleton.clone(), recipe, options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut session = Session::new(result.skeleton.clone(), recipe, options)?;
     session.apply_calibration(result)?;
     let counted = rms_subset(&result.markers, args.rms_markers.as_deref())?;
     let window = match &args.trial_time {

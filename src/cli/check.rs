@@ -25,7 +25,7 @@ pub fn run(args: CheckArgs) -> anyhow::Result<()> {
     let units = super::parse_units_arg(args.units.as_deref())?;
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let dirs = vec![super::project_dir().join("scripts")];
-    let mut recipe = Recipe::load(&args.recipe, &skeleton, &dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut recipe = Recipe::load(&args.recipe, &skeleton, &dirs)?;
     let mut tasks = TaskSet::new();
     recipe.install(&mut tasks, &skeleton);
     println!("{}: {} constraint(s)", args.recipe.display(), tasks.len());

@@ -338,8 +338,7 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
 fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<String>> {
     let units = super::parse_units_arg(args.units.as_deref())?;
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
-    let recipe = Recipe::load(recipe_path, &skeleton, &[super::project_dir().join("scripts")])
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let recipe = Recipe::load(recipe_path, &skeleton, &[super::project_dir().join("scripts")])?;
     let Some(uri) = recipe.declared_devices().first().cloned() else {
         return Ok(None);
     };
@@ -392,7 +391,7 @@ fn run_recording(
     for warning in recording.metadata.get("warnings").map_or("", String::as_str).lines() {
         eprintln!("warning: {}: {warning}", job.recording.display());
     }
-    let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut recipe = Recipe::load(recipe_path, skeleton, search_dirs)?;
     let calibration = super::calibrate::for_run(
         args.calibration.as_deref(),
         skeleton,
@@ -410,7 +409,7 @@ fn run_recording(
         filter: filter_arg(args.filter.as_deref())?,
         ..SessionOptions::default()
     };
-    let mut session = Session::new(skeleton.clone(), recipe, options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut session = Session::new(skeleton.clone(), recipe, options)?;
     if let Some(prior) = prior_arg(args.prior.as_deref())? {
         session.set_prior(prior)?;
     }
@@ -555,8 +554,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
     let options = crate::devices::DeviceOptions { file_units_m: units, ..Default::default() };
     let mut device = crate::devices::open(&uri, &options)?;
-    let recipe =
-        Recipe::load(&recipe_path, &skeleton, &[project.join("scripts")]).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let recipe = Recipe::load(&recipe_path, &skeleton, &[project.join("scripts")])?;
     let mode = Mode::Online { iterations: args.iterations.unwrap_or(1), budget_us: args.budget_us };
     let session_options = SessionOptions {
         mode,
@@ -566,7 +564,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         filter: filter_arg(args.filter.as_deref())?,
         ..SessionOptions::default()
     };
-    let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut session = Session::new(skeleton.clone(), recipe, session_options)?;
     if let Some(prior) = prior_arg(args.prior.as_deref())? {
         session.set_prior(prior)?;
     }

@@ -192,7 +192,7 @@ pub fn evaluate(
         truth.skeleton.clone()
     } else {
         let scales = vec![scale; truth.skeleton.joint_count()];
-        crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(|e| anyhow::anyhow!("{e}"))?
+        crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(anyhow::Error::msg)?
     };
     let run = |mode: SolverMode, filter: Option<&FilterConfig>| -> anyhow::Result<(Metrics, FilterConfig)> {
         let (postures, levels, fps, errors, used, prior_us) =
@@ -354,7 +354,7 @@ fn solve(
     options: &EvalOptions,
     filter: Option<&FilterConfig>,
 ) -> anyhow::Result<Solved> {
-    let recipe = Recipe::load(recipe_path, skeleton, search_dirs).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let recipe = Recipe::load(recipe_path, skeleton, search_dirs)?;
     let session_options = SessionOptions {
         mode: Mode::Offline { iterations: options.iterations.max(1) },
         up,
@@ -363,7 +363,7 @@ fn solve(
         filter: filter.cloned(),
         ..SessionOptions::default()
     };
-    let mut session = Session::new(skeleton.clone(), recipe, session_options).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut session = Session::new(skeleton.clone(), recipe, session_options)?;
     if let Some(prior) = &options.prior {
         session.set_prior(prior.clone())?;
     }
