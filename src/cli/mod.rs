@@ -92,10 +92,36 @@ pub fn main() -> i32 {
     match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", chain_text(&e));
             1
         }
     }
+}
+
+/// An error and its causes on one line, each said once: a cause whose text the line already holds
+/// (an error that prints its source, wrapped in a context that names it again) is left out, and so
+/// is a cause's leading `PATH: ` when the line already ends with that path.
+fn chain_text(error: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in error.chain() {
+        let mut text = cause.to_string();
+        if text.is_empty() || line.contains(&text) {
+            continue;
+        }
+        if let Some((head, rest)) = text.split_once(": ") {
+            if !head.is_empty() && line.ends_with(head) {
+                text = rest.to_string();
+                if line.contains(&text) {
+                    continue;
+                }
+            }
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
 
 pub use crate::recordings::skeleton_files::{load_skeleton, load_skeleton_with_aliases, map_names, project_dir};
@@ -107,5 +133,24 @@ pub fn parse_units_arg(units: Option<&str>) -> anyhow::Result<Option<f64>> {
         Some(u) => crate::recordings::parse_units(u)
             .map(Some)
             .ok_or_else(|| anyhow::anyhow!("--units '{u}': use m, cm, mm, in, ft or a number of metres per unit")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chain_text;
+
+    #[test]
+    fn each_cause_is_said_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        // A context that repeats its cause's text, and a cause that names the path again.
+        let e = anyhow::Error::new(io).context("/x.prior: No such file or directory (os error 2)");
+        assert_eq!(chain_text(&e), "/x.prior: No such file or directory (os error 2)");
+        let e =
+            anyhow::anyhow!("/x.bvh: No such file or directory (os error 2)").context("reading the truth clip /x.bvh");
+        assert_eq!(chain_text(&e), "reading the truth clip /x.bvh: No such file or directory (os error 2)");
+        // Distinct causes are all kept, in order.
+        let e = anyhow::anyhow!("bad header").context("frame 12").context("take.c3d");
+        assert_eq!(chain_text(&e), "take.c3d: frame 12: bad header");
     }
 }

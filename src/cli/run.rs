@@ -272,8 +272,10 @@ pub fn run(mut args: RunArgs) -> anyhow::Result<()> {
     };
     let search_dirs = vec![project.join("scripts")];
     let progress = !args.quiet && !batch;
+    // Read once for the whole batch (a prior file is megabytes; its errors name it, not a recording).
+    let prior = prior_arg(args.prior.as_deref())?;
     let run_one = |job: &Job| -> anyhow::Result<RunOutcome> {
-        run_recording(&args, &skeleton, &recipe_path, &search_dirs, mode, job, progress)
+        run_recording(&args, &skeleton, &recipe_path, &search_dirs, (mode, prior.as_ref()), job, progress)
     };
     let mut failed = 0;
     let mut part = BatchPart::new(shard, &recipe_path, batch_recordings);
@@ -378,7 +380,7 @@ fn run_recording(
     skeleton: &Skeleton,
     recipe_path: &Path,
     search_dirs: &[PathBuf],
-    mode: Mode,
+    (mode, prior): (Mode, Option<&Arc<crate::prior::PriorData>>),
     job: &Job,
     progress: bool,
 ) -> anyhow::Result<RunOutcome> {
@@ -410,8 +412,8 @@ fn run_recording(
         ..SessionOptions::default()
     };
     let mut session = Session::new(skeleton.clone(), recipe, options)?;
-    if let Some(prior) = prior_arg(args.prior.as_deref())? {
-        session.set_prior(prior)?;
+    if let Some(prior) = prior {
+        session.set_prior(prior.clone())?;
     }
     if matches!(mode, Mode::Offline { .. }) {
         // The zero-phase low-pass needs the whole recording, so it runs here, before the first frame.
