@@ -700,7 +700,9 @@ impl Solver {
             match report.levels.last_mut() {
                 Some(l) if l.priority == entry.priority => {
                     if active {
-                        l.residual = (l.residual * l.residual + residual * residual).sqrt();
+                        // (hypot only past overflow: the plain root keeps the reported bits)
+                        let sq = l.residual * l.residual + residual * residual;
+                        l.residual = if sq.is_finite() { sq.sqrt() } else { l.residual.hypot(residual) };
                         l.tasks += 1;
                     }
                 }

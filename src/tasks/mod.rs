@@ -678,13 +678,33 @@ pub fn task_residual(
 ) -> f64 {
     if let TaskKind::JointTarget { joint, values } = &task.kind {
         let mut sq = 0.0;
-        joint_target_error(skeleton, *joint, values, q, |_, _, d| sq += d * d);
-        return sq.sqrt();
+        let mut largest = 0.0f64;
+        joint_target_error(skeleton, *joint, values, q, |_, _, d| {
+            sq += d * d;
+            largest = largest.max(d.abs());
+        });
+        return if sq.is_finite() { sq.sqrt() } else { largest * (sq / (largest * largest)).sqrt() };
     }
     match task_error(skeleton, fk, task, up, scratch) {
-        Some((e, m)) => e[..m].iter().map(|v| v * v).sum::<f64>().sqrt(),
+        Some((e, m)) => error_norm(&e[..m]),
         None => 0.0,
     }
+}
+
+/// The Euclidean norm of an error vector, finite for every finite vector: the sum of squares of a goal
+/// about 1e154 m away overflows, and an infinite residual would clamp the task's step to nothing, so
+/// the solver would drop the task without a word. Such a vector is scaled by its largest entry first;
+/// below that the plain sum is used (the same bits as before for every reachable goal).
+pub fn error_norm(e: &[f64]) -> f64 {
+    let sq: f64 = e.iter().map(|v| v * v).sum();
+    if sq.is_finite() {
+        return sq.sqrt();
+    }
+    let largest = e.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    if !largest.is_finite() {
+        return f64::INFINITY;
+    }
+    largest * e.iter().map(|v| (v / largest) * (v / largest)).sum::<f64>().sqrt()
 }
 
 /// Calls `visit(k, i, error)` for every degree of freedom `i` (the joint's `k`-th) of a joint target:
@@ -744,14 +764,14 @@ pub fn linearize(
             }
             err[k] = d;
         });
-        let residual = sq.sqrt();
+        let residual = if sq.is_finite() { sq.sqrt() } else { error_norm(err) };
         scale_error(err, residual, max_step, w * activation);
         return residual;
     }
     let Some((e, m)) = task_error(skeleton, fk, task, up, scratch) else {
         return 0.0;
     };
-    let residual = e[..m].iter().map(|v| v * v).sum::<f64>().sqrt();
+    let residual = error_norm(&e[..m]);
     let (jac, err) = stack.push_rows(m);
     err.copy_from_slice(&e[..m]);
     scale_error(err, residual, max_step, w * activation);
