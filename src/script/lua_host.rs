@@ -30,8 +30,9 @@
 //! - `math.random` is seeded with a constant: a recipe gives the same result on every run.
 
 use super::api::{self, ApiFn};
+use super::budget::{fmt_budget, Deadline};
 use super::host::{fmt_quat, fmt_vec3, lock, Args, HostResult, SensorEvent, SharedHost, Value};
-use super::{ImportPolicy, Limits, RecipeError};
+use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
 use mlua::chunk::ChunkMode;
 use mlua::{Function, HookTriggers, Lua, LuaOptions, MultiValue, StdLib, Table, Value as LuaValue, VmState};
@@ -39,6 +40,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// Nesting depth and size of tables converted for the host.
 const MAX_DEPTH: usize = 8;
@@ -50,20 +52,32 @@ const MAX_PATTERN_COST: f64 = 2e8;
 /// Chunk name of primo's own Lua code; error places skip its frames.
 const PRELUDE_NAME: &str = "=primo";
 
-/// Instruction budget of the current run, shared with the hook.
+/// Instruction and time budget of the current run, shared with the hook.
 #[derive(Default)]
 struct Budget {
     used: AtomicU64,
+    /// The instruction or the time budget ran out (from then on `pcall` re-raises).
     exceeded: AtomicBool,
+    /// It was the time budget.
+    timed_out: AtomicBool,
+    /// End of the current callback run; the hook reads the clock only while it is armed, once per
+    /// hook call (every [`Limits::lua_hook_interval`] instructions, some microseconds).
+    deadline: Deadline,
+    /// [`Limits::callback_time_budget`], for the message.
+    time_budget: Mutex<Option<Duration>>,
     /// Chunk and line the hook last saw (the best place known for a memory error).
     last: Mutex<Option<(String, usize)>>,
 }
 
 impl Budget {
-    fn reset(&self) {
+    /// A fresh budget for one run; `time` is the time budget of a callback run (`None` for the
+    /// top level, which has none).
+    fn reset(&self, time: Option<Duration>) {
         self.used.store(0, Ordering::Relaxed);
         self.exceeded.store(false, Ordering::Relaxed);
+        self.timed_out.store(false, Ordering::Relaxed);
         *self.last.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        self.deadline.arm(time);
     }
 }
 
@@ -402,6 +416,7 @@ impl LuaRecipe {
         let libs = StdLib::TABLE | StdLib::STRING | StdLib::MATH | StdLib::UTF8 | StdLib::COROUTINE;
         let lua = Lua::new_with(libs, LuaOptions::default()).map_err(setup_error)?;
         let frame = setup(&lua, &host, &budget, &chunks, policy, limits).map_err(setup_error)?;
+        *budget.time_budget.lock().unwrap_or_else(|p| p.into_inner()) = limits.callback_time_budget;
         let recipe = LuaRecipe {
             lua,
             on_frame: None,
@@ -448,9 +463,11 @@ impl LuaRecipe {
     /// Runs script code with a fresh budget; converts errors, and collects garbage after a memory
     /// error so that the next frame has room again. `callback` names the place of a memory error
     /// that happened before the instruction hook saw any line of this run (the function's first line).
+    /// Callbacks also get the time budget; the top level does not.
     fn run<R>(&self, callback: Option<&Function>, f: impl FnOnce() -> mlua::Result<R>) -> Result<R, RecipeError> {
-        self.budget.reset();
+        self.budget.reset(callback.and(self.limits.callback_time_budget));
         let result = f();
+        self.budget.deadline.disarm();
         result.map_err(|e| {
             let memory = matches!(innermost(&e), mlua::Error::MemoryError(_));
             if memory {
@@ -465,8 +482,21 @@ impl LuaRecipe {
                     Some((chunk, info.line_defined?))
                 });
             }
-            convert_error(&e, &self.path, &chunks, last, &self.limits)
+            let kind = if !self.budget.exceeded.load(Ordering::Relaxed) {
+                RecipeErrorKind::Script
+            } else if self.budget.timed_out.load(Ordering::Relaxed) {
+                RecipeErrorKind::TimeBudget
+            } else {
+                RecipeErrorKind::OperationBudget
+            };
+            convert_error(&e, &self.path, &chunks, last, &self.limits).with_kind(kind)
         })
+    }
+
+    /// The time budget of the next callback runs.
+    pub(crate) fn set_time_budget(&mut self, budget: Option<Duration>) {
+        self.limits.callback_time_budget = budget;
+        *self.budget.time_budget.lock().unwrap_or_else(|p| p.into_inner()) = budget;
     }
 
     pub(crate) fn on_frame(&mut self) -> Result<(), RecipeError> {
@@ -683,14 +713,25 @@ fn setup(
                 _ => *last = Some((chunk.to_string(), line)),
             }
         }
+        let place = || match (chunk, line) {
+            (Some(c), Some(l)) => format!("{c}:{l}: "),
+            _ => String::new(),
+        };
         if used > max {
             b.exceeded.store(true, Ordering::Relaxed);
-            let place = match (chunk, line) {
-                (Some(c), Some(l)) => format!("{c}:{l}: "),
-                _ => String::new(),
-            };
             return Err(lua_err(format!(
-                "{place}instruction budget exceeded: more than {max} Lua instructions in one run (an endless loop?)"
+                "{}instruction budget exceeded: more than {max} Lua instructions in one run (an endless loop?)",
+                place()
+            )));
+        }
+        if b.deadline.passed() {
+            b.exceeded.store(true, Ordering::Relaxed);
+            b.timed_out.store(true, Ordering::Relaxed);
+            let budget = *b.time_budget.lock().unwrap_or_else(|p| p.into_inner());
+            return Err(lua_err(format!(
+                "{}time budget exceeded: more than {} in one run (an endless loop?)",
+                place(),
+                fmt_budget(budget)
             )));
         }
         Ok(VmState::Continue)

@@ -63,6 +63,7 @@
 //! ```
 
 pub mod api;
+mod budget;
 pub mod defs;
 pub mod host;
 mod imports;
@@ -70,6 +71,7 @@ mod lua_host;
 mod rhai_host;
 pub mod watch;
 
+pub use budget::Callback;
 pub use host::{MissingCount, OscOutgoing, OscValue};
 pub use watch::{LiveRecipe, RecipeWatcher, ReloadOutcome};
 
@@ -82,6 +84,7 @@ pub(crate) use imports::ImportPolicy;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// The language of a recipe, from its file extension.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -117,6 +120,30 @@ impl fmt::Display for Language {
     }
 }
 
+/// What kind of failure a [`RecipeError`] is. The budget kinds are told apart from the others
+/// because a callback that keeps running out of budget is suspended (see [`Limits::suspend_after_overruns`]),
+/// while one that keeps throwing costs little and goes on being called.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RecipeErrorKind {
+    /// A syntax or script error, a refused import, a size, memory or call-depth limit.
+    #[default]
+    Script,
+    /// The run used up its operations (Rhai) or instructions (Lua).
+    OperationBudget,
+    /// The run went past [`Limits::callback_time_budget`].
+    TimeBudget,
+    /// A callback ran out of budget on too many frames in a row and is now suspended until the
+    /// recipe is reloaded; returned once, on the frame that suspends it.
+    Suspended,
+}
+
+impl RecipeErrorKind {
+    /// An operation, instruction or time budget ran out.
+    pub fn is_budget(self) -> bool {
+        matches!(self, RecipeErrorKind::OperationBudget | RecipeErrorKind::TimeBudget)
+    }
+}
+
 /// A recipe error: a syntax error, a script error, a budget exceeded, a refused import. Displays as
 /// `file:line:col: message` (the parts that are known).
 #[derive(Debug, Clone, PartialEq)]
@@ -125,11 +152,18 @@ pub struct RecipeError {
     pub line: Option<usize>,
     pub column: Option<usize>,
     pub message: String,
+    pub kind: RecipeErrorKind,
 }
 
 impl RecipeError {
+    /// An error of kind [`RecipeErrorKind::Script`].
     pub fn new(file: &Path, line: Option<usize>, column: Option<usize>, message: impl Into<String>) -> Self {
-        RecipeError { file: file.to_path_buf(), line, column, message: message.into() }
+        RecipeError { file: file.to_path_buf(), line, column, message: message.into(), kind: RecipeErrorKind::Script }
+    }
+
+    pub fn with_kind(mut self, kind: RecipeErrorKind) -> Self {
+        self.kind = kind;
+        self
     }
 }
 
@@ -186,10 +220,17 @@ impl Default for RecipeCalibration {
 /// Sandbox budgets. Each callback (and the top level at load) gets the full operation or instruction
 /// budget again.
 ///
+/// The operation and instruction counts are the limits of offline runs: they stop a loop after the
+/// same amount of work on any machine, so a recording gives the same result however loaded the
+/// machine is. A time budget ([`Limits::callback_time_budget`]) would not, so it is off by default
+/// and meant for online sessions, which must keep up with their frame rate.
+///
 /// ```
 /// let l = primo::script::Limits::default();
 /// assert_eq!(l.rhai_operations, 1_000_000);
 /// assert_eq!(l.lua_memory_bytes, 64 << 20);
+/// assert_eq!(l.callback_time_budget, None); // offline runs stay independent of the machine's load
+/// assert_eq!(l.suspend_after_overruns, 3);
 /// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limits {
@@ -212,6 +253,17 @@ pub struct Limits {
     pub max_expr_depth: usize,
     /// Files a recipe may import.
     pub max_imports: usize,
+    /// Wall-clock time per callback run (not the top level: a load may legitimately take longer
+    /// than a frame); `None`: none. Checked every few thousand operations or instructions, so a
+    /// run may overshoot it by some microseconds. Online sessions tie it to the frame period
+    /// ([`Recipe::set_callback_time_budget`]); offline runs leave it off (see above).
+    pub callback_time_budget: Option<Duration>,
+    /// A callback that runs out of its budget (operations, instructions or time) on this many frames
+    /// in a row is suspended until the recipe is reloaded; 0: never. A recipe's work varies little
+    /// from frame to frame, so a callback that ran out three times in a row is looping, not having
+    /// one heavy frame, and a time budget missed once because the machine was busy is forgiven;
+    /// three overruns cost three budgets once instead of one on every frame.
+    pub suspend_after_overruns: u32,
 }
 
 impl Default for Limits {
@@ -227,6 +279,8 @@ impl Default for Limits {
             max_map_len: 10_000,
             max_expr_depth: 64,
             max_imports: 64,
+            callback_time_budget: None,
+            suspend_after_overruns: 3,
         }
     }
 }
@@ -249,6 +303,12 @@ impl Backend {
             Backend::Lua(l) => l.on_event(event),
         }
     }
+    fn set_time_budget(&mut self, budget: Option<Duration>) {
+        match self {
+            Backend::Rhai(r) => r.set_time_budget(budget),
+            Backend::Lua(l) => l.set_time_budget(budget),
+        }
+    }
 }
 
 /// A loaded recipe: its interpreter, its constraints (not yet in any [`TaskSet`] until
@@ -265,6 +325,8 @@ pub struct Recipe {
     calibration: Option<RecipeCalibration>,
     filters: crate::filter::FilterConfig,
     installed: bool,
+    /// Budget overruns in a row per callback, and the callbacks suspended for them.
+    overruns: budget::Overruns,
     /// What a reload needs to load the recipe again the same way.
     pub(crate) search_dirs: Vec<PathBuf>,
     pub(crate) limits: Limits,
@@ -345,6 +407,7 @@ impl Recipe {
             calibration: None,
             filters: crate::filter::FilterConfig::default(),
             installed: false,
+            overruns: budget::Overruns::default(),
             search_dirs: search_dirs.to_vec(),
             limits: limits.clone(),
         };
@@ -388,6 +451,11 @@ impl Recipe {
     /// sample: `goal_missing`, so the constraint ramps out, and counted). On a script error or an
     /// exceeded budget the frame's commands are dropped, the goals keep their last values (bindings
     /// are still applied) and the error is returned. A recipe never installed is installed first.
+    ///
+    /// A callback that ran out of budget on [`Limits::suspend_after_overruns`] frames in a row is not
+    /// called any more until the recipe is reloaded ([`Recipe::suspended_callbacks`]); the frame
+    /// that suspends it returns a [`RecipeErrorKind::Suspended`] error instead of the budget error,
+    /// and later frames return no error for it.
     pub fn on_frame(
         &mut self,
         frame: &SensorFrame,
@@ -400,14 +468,21 @@ impl Recipe {
         let events = lock(&self.host).begin_frame(frame);
         let mut result = Ok(());
         for event in &events {
+            let callback = Callback::of_event(event);
+            if self.overruns.is_suspended(callback) {
+                continue;
+            }
             result = self.backend.on_event(event);
+            self.overruns.record(callback, &result);
             if result.is_err() {
                 break;
             }
         }
-        if result.is_ok() {
+        if result.is_ok() && !self.overruns.is_suspended(Callback::OnFrame) {
             result = self.backend.on_frame();
+            self.overruns.record(Callback::OnFrame, &result);
         }
+        self.overruns.end_frame(&self.limits, &mut result);
         {
             let mut h = lock(&self.host);
             match result {
@@ -420,6 +495,21 @@ impl Recipe {
         result
     }
 
+    /// Callbacks suspended for running out of budget on too many frames in a row, in the order they
+    /// were suspended (empty: none). Only a reload (a new `Recipe`) resumes them.
+    pub fn suspended_callbacks(&self) -> &[Callback] {
+        self.overruns.suspended()
+    }
+    /// Sets [`Limits::callback_time_budget`] for the next callback runs (and the reloads of a
+    /// [`LiveRecipe`], which take this recipe's limits).
+    pub fn set_callback_time_budget(&mut self, budget: Option<Duration>) {
+        self.limits.callback_time_budget = budget;
+        self.backend.set_time_budget(budget);
+    }
+    /// The budgets this recipe runs under.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
     /// Sensor filters from `filter(...)` calls (empty: none).
     pub fn filters(&self) -> &crate::filter::FilterConfig {
         &self.filters

@@ -16,8 +16,9 @@
 //! `eval_ast(false)`, which does not run the top level again.
 
 use super::api::{self, ApiFn};
+use super::budget::{fmt_budget, Deadline};
 use super::host::{self, fmt_quat, fmt_vec3, lock, Args, SensorEvent, SharedHost, Value};
-use super::{ImportPolicy, Limits, RecipeError};
+use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
 use rhai::{
     Array, CallFnOptions, Dynamic, Engine, EvalAltResult, ImmutableString, Map, Module, ModuleResolver, Position,
@@ -26,7 +27,8 @@ use rhai::{
 use std::any::TypeId;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// A constraint handle in Rhai.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +44,10 @@ pub struct FrameRef;
 
 /// Nesting depth of arrays and maps converted for the host (recipes pass shallow values).
 const MAX_DEPTH: usize = 8;
+/// Operations between two readings of the clock under a time budget: a Rhai operation takes some
+/// tens of nanoseconds and reading the clock about as long, so this keeps the check under 1 % of
+/// the run while a loop overshoots its deadline by microseconds only.
+const OPERATIONS_PER_CLOCK_CHECK: u64 = 256;
 
 fn to_value(d: &Dynamic, depth: usize) -> Value {
     if d.is_shared() {
@@ -213,6 +219,11 @@ pub(crate) struct RhaiRecipe {
     /// Where each callback starts: the place reported for errors that Rhai gives without a
     /// position (the operation budget, the call depth and the size limits).
     callback_lines: HashMap<String, usize>,
+    /// End of the current callback run under a time budget, read by the progress callback.
+    deadline: Arc<Deadline>,
+    /// Whether the progress callback is set: only once a time budget is, so that runs without one
+    /// pay nothing for it.
+    watching_time: bool,
 }
 
 /// The line of `fn name(` in a source, if any.
@@ -264,7 +275,7 @@ impl RhaiRecipe {
             .iter()
             .filter_map(|n| definition_line(source, n).map(|l| (n.to_string(), l)))
             .collect();
-        Ok(RhaiRecipe {
+        let mut recipe = RhaiRecipe {
             engine,
             scope: Scope::new(),
             callbacks: AST::empty(),
@@ -274,22 +285,40 @@ impl RhaiRecipe {
             has_lost,
             has_found,
             callback_lines,
-        })
+            deadline: Arc::new(Deadline::default()),
+            watching_time: false,
+        };
+        recipe.set_time_budget(limits.callback_time_budget);
+        Ok(recipe)
+    }
+
+    /// The time budget of the next callback runs.
+    pub(crate) fn set_time_budget(&mut self, budget: Option<Duration>) {
+        self.limits.callback_time_budget = budget;
+        if budget.is_some() && !self.watching_time {
+            let deadline = self.deadline.clone();
+            self.engine.on_progress(move |operations| {
+                // Any value ends the run with `ErrorTerminated`, which scripts cannot catch.
+                (operations % OPERATIONS_PER_CLOCK_CHECK == 0 && deadline.passed()).then_some(Dynamic::UNIT)
+            });
+            self.watching_time = true;
+        }
     }
 
     fn call(&mut self, name: &str, arg: Dynamic) -> Result<(), RecipeError> {
         let options = CallFnOptions::new().eval_ast(false).rewind_scope(true).in_all_namespaces(true);
-        self.engine
-            .call_fn_with_options::<Dynamic>(options, &mut self.scope, &self.callbacks, name, (arg,))
-            .map(|_| ())
-            .map_err(|e| {
-                let mut err = convert_error(&e, &self.path, &self.limits);
-                if err.line.is_none() && err.file == self.path {
-                    err.line = self.callback_lines.get(name).copied();
-                    err.message = format!("{} (in {name})", err.message);
-                }
-                err
-            })
+        self.deadline.arm(self.limits.callback_time_budget);
+        let result =
+            self.engine.call_fn_with_options::<Dynamic>(options, &mut self.scope, &self.callbacks, name, (arg,));
+        self.deadline.disarm();
+        result.map(|_| ()).map_err(|e| {
+            let mut err = convert_error(&e, &self.path, &self.limits);
+            if err.line.is_none() && err.file == self.path {
+                err.line = self.callback_lines.get(name).copied();
+                err.message = format!("{} (in {name})", err.message);
+            }
+            err
+        })
     }
 
     pub(crate) fn on_frame(&mut self) -> Result<(), RecipeError> {
@@ -473,7 +502,12 @@ pub(crate) fn convert_error(err: &EvalAltResult, main: &Path, limits: &Limits) -
         context.reverse();
         message = format!("{message} ({})", context.join(", "));
     }
-    RecipeError { file, line: pos.line(), column: pos.position(), message }
+    let kind = match e {
+        EvalAltResult::ErrorTooManyOperations(_) => RecipeErrorKind::OperationBudget,
+        EvalAltResult::ErrorTerminated(..) => RecipeErrorKind::TimeBudget,
+        _ => RecipeErrorKind::Script,
+    };
+    RecipeError { file, line: pos.line(), column: pos.position(), message, kind }
 }
 
 fn message_of(e: &EvalAltResult, limits: &Limits) -> String {
@@ -482,6 +516,11 @@ fn message_of(e: &EvalAltResult, limits: &Limits) -> String {
         EvalAltResult::ErrorTooManyOperations(_) => format!(
             "operation budget exceeded: more than {} operations in one run (an endless loop?)",
             limits.rhai_operations
+        ),
+        // Only the progress callback terminates a run, and only for the time budget.
+        EvalAltResult::ErrorTerminated(..) => format!(
+            "time budget exceeded: more than {} in one run (an endless loop?)",
+            fmt_budget(limits.callback_time_budget)
         ),
         EvalAltResult::ErrorStackOverflow(_) => {
             format!("too many nested calls (more than {}): endless recursion?", limits.max_call_levels)

@@ -12,7 +12,7 @@
 //! (the posture is the session's and is kept) and the generation goes up; on failure the old recipe
 //! keeps running and the error is returned once.
 
-use super::{Recipe, RecipeError};
+use super::{Callback, Recipe, RecipeError};
 use crate::skeleton::Skeleton;
 use crate::tasks::TaskSet;
 use notify_debouncer_mini::notify::{RecommendedWatcher, RecursiveMode};
@@ -165,6 +165,17 @@ impl LiveRecipe {
     }
     pub fn is_watching(&self) -> bool {
         self.watcher.is_some()
+    }
+    /// Callbacks of the current recipe suspended for running out of budget frame after frame
+    /// ([`Recipe::suspended_callbacks`]); a successful reload clears them, a failed one does not.
+    pub fn suspended_callbacks(&self) -> &[Callback] {
+        self.current.suspended_callbacks()
+    }
+    /// The wall-clock budget of each callback run, kept across reloads. An online session sets it
+    /// from its frame period (half of it leaves the other half to the solve); offline runs leave it
+    /// off so that their results do not depend on the machine's load.
+    pub fn set_callback_time_budget(&mut self, budget: Option<Duration>) {
+        self.current.set_callback_time_budget(budget);
     }
 
     /// Call at a frame boundary: reloads when a watched file changed.
