@@ -42,6 +42,9 @@
 //! and queued; the queue is applied when the callbacks of a frame return, at the frame boundary, never
 //! during a solve. A frame whose callback fails applies none of that callback's commands: constraints
 //! keep the goals of the last good frame, while goals bound to sensors still follow their sensors.
+//! A callback that runs out of budget on several frames in a row is suspended until the recipe is
+//! reloaded ([`Limits::suspend_after_overruns`], [`Recipe::suspended_callbacks`]), so that an endless
+//! loop costs a few budgets instead of one on every frame.
 //! The caller advances the activation ramps ([`TaskSet::advance_ramps`]) after [`Recipe::on_frame`].
 //!
 //! ```
