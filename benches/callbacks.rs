@@ -2,7 +2,9 @@
 //! clarinet recipe in Rhai and in Lua on the bundled sample, `Recipe::on_frame` as the session calls
 //! it (sensor events, `on_frame`, the queued commands applied to the task set, sensor bindings).
 //! Frames cycle through the recording, so the figure includes occlusions as the main job sees them;
-//! criterion's warm-up makes it the warm-cache cost.
+//! criterion's warm-up makes it the warm-cache cost. The `/time_budget` variants run with a time
+//! budget per callback (as an online session sets it), which adds reading the clock every few
+//! hundred operations.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use primo::frame::SensorFrame;
@@ -11,8 +13,9 @@ use primo::tasks::TaskSet;
 use std::hint::black_box;
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Duration;
 
-fn clarinet(c: &mut Criterion, recipe_file: &str) {
+fn clarinet(c: &mut Criterion, recipe_file: &str, time_budget: Option<Duration>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let skeleton = match primo::skeleton::file::load_skeleton_ron(&root.join("skeletons/humanoid.ron")) {
         Ok(s) => s,
@@ -39,10 +42,15 @@ fn clarinet(c: &mut Criterion, recipe_file: &str) {
     let names: Arc<[String]> = recording.sensor_names.clone().into();
     let frames: Vec<SensorFrame> =
         (0..recording.frame_count()).map(|f| SensorFrame::from_recording(&recording, &names, f)).collect();
+    recipe.set_callback_time_budget(time_budget);
     let mut tasks = TaskSet::new();
     recipe.install(&mut tasks, &skeleton);
     let mut next = 0;
-    c.bench_function(&format!("on_frame/{recipe_file}"), |b| {
+    let name = match time_budget {
+        Some(_) => format!("on_frame/{recipe_file}/time_budget"),
+        None => format!("on_frame/{recipe_file}"),
+    };
+    c.bench_function(&name, |b| {
         b.iter(|| {
             let frame = &frames[next % frames.len()];
             next += 1;
@@ -54,8 +62,12 @@ fn clarinet(c: &mut Criterion, recipe_file: &str) {
 }
 
 fn callbacks(c: &mut Criterion) {
-    clarinet(c, "clarinet.rhai");
-    clarinet(c, "clarinet.lua");
+    // Half the frame period of a 1 kHz device: never reached by these recipes, only checked.
+    let half_ms = Some(Duration::from_micros(500));
+    for file in ["clarinet.rhai", "clarinet.lua"] {
+        clarinet(c, file, None);
+        clarinet(c, file, half_ms);
+    }
 }
 
 criterion_group!(benches, callbacks);
