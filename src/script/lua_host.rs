@@ -21,7 +21,8 @@
 //! - `load` accepts source text only (a binary chunk is refused: the bytecode loader is not safe
 //!   against crafted input), and `require` loads `lib/x.lua` from the allowed folders only;
 //! - a memory limit on the whole state, and an instruction budget per run, counted by a hook set for
-//!   every thread (coroutines included). Once the budget is spent, `pcall`, `xpcall`,
+//!   every thread (coroutines included), which also ends a callback run past its time budget
+//!   ([`Limits::callback_time_budget`]). Once either budget is spent, `pcall`, `xpcall`,
 //!   `coroutine.resume` and `coroutine.close` re-raise instead of catching, so a script cannot loop
 //!   on catching its own budget error; `setmetatable` refuses `__gc` (finalizers run where errors are
 //!   swallowed);

@@ -7,8 +7,9 @@
 //!
 //! Sandbox: the engine has no file module resolver (a [`SandboxResolver`] serves `import "lib/x"`
 //! from the allowed folders only), `eval` is disabled, `print`/`debug` go to the recipe log, and every
-//! run has limits on operations, call depth, expression depth and string, array and map sizes. Rhai's
-//! standard packages have no file, process or network functions.
+//! run has limits on operations, call depth, expression depth and string, array and map sizes; with a
+//! time budget ([`Limits::callback_time_budget`]), a progress callback also ends a callback run past
+//! its deadline. Rhai's standard packages have no file, process or network functions.
 //!
 //! The top level is evaluated as a module ([`Module::eval_ast_as_new`]) and registered as a global
 //! module, so that the recipe's functions carry their environment (the modules the top level
