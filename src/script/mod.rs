@@ -164,6 +164,7 @@ impl RecipeError {
         RecipeError { file: file.to_path_buf(), line, column, message: message.into(), kind: RecipeErrorKind::Script }
     }
 
+    /// The same error, of another kind (the hosts tell the budget errors apart).
     pub fn with_kind(mut self, kind: RecipeErrorKind) -> Self {
         self.kind = kind;
         self
@@ -257,8 +258,8 @@ pub struct Limits {
     /// Files a recipe may import.
     pub max_imports: usize,
     /// Wall-clock time per callback run (not the top level: a load may legitimately take longer
-    /// than a frame); `None`: none. Checked every few thousand operations or instructions, so a
-    /// run may overshoot it by some microseconds. Online sessions tie it to the frame period
+    /// than a frame); `None`: none. Checked every 256 operations (Rhai) or every
+    /// [`Limits::lua_hook_interval`] instructions (Lua), so a run may overshoot it by some microseconds. Online sessions tie it to the frame period
     /// ([`Recipe::set_callback_time_budget`]); offline runs leave it off (see above).
     pub callback_time_budget: Option<Duration>,
     /// A callback that runs out of its budget (operations, instructions or time) on this many frames
