@@ -203,3 +203,43 @@ fn on_frame(frame) {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// On a live stream the loop gives each recipe callback half the frame period: an `on_frame` that
+/// turns endless after frame 100, under an operation budget too large to stop it, is stopped by that
+/// time budget and suspended after three frames, while the stream goes on to its end.
+#[test]
+fn live_streams_give_callbacks_a_time_budget_from_the_frame_period() {
+    use primo::devices::replay::ReplayDevice;
+    use primo::script::{Callback, Language, Limits};
+    use primo::session::run_loop::{self, LoopEnd, LoopOptions, NoObserver};
+    let skeleton = primo::skeleton::file::load_skeleton_ron(&root().join("skeletons/humanoid.ron")).expect("humanoid");
+    let limits = Limits { rhai_operations: u64::MAX, ..Limits::default() };
+    let source = r#"
+        position("r_wrist", #{ name: "hand", goal: vec3(0.3, -0.2, 1.0), priority: 1 });
+        fn on_frame(frame) { if frame.index >= 100 { loop { } } }
+    "#;
+    let recipe = Recipe::load_str_with_limits(
+        source,
+        Language::Rhai,
+        std::path::Path::new("live.rhai"),
+        &skeleton,
+        &[],
+        &limits,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let options = SessionOptions { mode: Mode::Online { iterations: 1, budget_us: None }, ..SessionOptions::default() };
+    let mut session = Session::new(skeleton, recipe, options).expect("session");
+    let rec = generate_clarinet(&session.skeleton, 0.4, 500.0, 3).expect("sample").recording;
+    let mut device = ReplayDevice::shared("replay:live", Arc::new(rec), 1.0, false).expect("replay");
+    let loop_options = LoopOptions { callback_budget_share: Some(0.5), ..LoopOptions::default() };
+    let outcome = run_loop::run(&mut session, &mut device, &loop_options, &mut NoObserver).expect("loop runs");
+    assert_eq!((outcome.end, outcome.frames), (LoopEnd::EndOfStream, 200));
+    assert_eq!(session.recipe.suspended_callbacks(), [Callback::OnFrame]);
+    let budget_errors = session.errors.iter().filter(|e| e.contains("time budget")).count();
+    assert!(budget_errors >= 1, "{:?}", session.errors);
+    assert!(
+        session.errors.iter().any(|e| e.contains("suspended until the recipe is reloaded")),
+        "{:?}",
+        session.errors
+    );
+}

@@ -587,6 +587,8 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
     let options = LoopOptions {
         max_seconds: args.seconds,
         status_every: (!args.quiet).then_some(std::time::Duration::from_secs(1)),
+        // Half the frame period for a callback leaves the other half to the solve.
+        callback_budget_share: Some(0.5),
         ..LoopOptions::default()
     };
     let outcome = run_loop::run(&mut session, device.as_mut(), &options, &mut observer)?;

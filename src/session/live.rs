@@ -46,7 +46,7 @@ impl StatusLine {
         let old = &self.stages;
         let p99 = latencies.since(&self.latencies).percentile(0.99);
         let line = format!(
-            "{n} frames  {:.0} fps  latency p99 {:.0} us  per frame: acquire {:.0} recipe {:.0} solve {:.0} sinks {:.0} us  late {late}  recipe generation {}{}",
+            "{n} frames  {:.0} fps  latency p99 {:.0} us  per frame: acquire {:.0} recipe {:.0} solve {:.0} sinks {:.0} us  late {late}  recipe generation {}{}{}",
             (n - self.frames.min(n)) as f64 / seconds.max(1e-9),
             if p99.is_finite() { p99 } else { 0.0 },
             (st.acquire_us - old.acquire_us) / new,
@@ -55,12 +55,23 @@ impl StatusLine {
             (st.sinks_us - old.sinks_us) / new,
             session.recipe.generation(),
             if session.errors.is_empty() { String::new() } else { format!("  errors {}", session.errors.len()) },
+            suspended_text(session),
         );
         self.frames = n;
         self.stages = st.clone();
         self.latencies.clone_from(latencies);
         line
     }
+}
+
+/// "  suspended: on_frame" while a recipe callback is suspended for overrunning its budget.
+fn suspended_text(session: &Session) -> String {
+    let suspended = session.recipe.suspended_callbacks();
+    if suspended.is_empty() {
+        return String::new();
+    }
+    let names: Vec<&str> = suspended.iter().map(|c| c.name()).collect();
+    format!("  suspended: {} (until the recipe is reloaded)", names.join(", "))
 }
 
 /// Latencies in 1 µs bins up to 20 ms, then 1 ms bins up to 2 s (longer ones share the last bin):

@@ -56,7 +56,16 @@ pub struct LoopOptions {
     pub poll_timeout: Duration,
     /// Make a status line (for [`LoopObserver::status`]) this often; `None`: none.
     pub status_every: Option<Duration>,
+    /// A live stream: each recipe callback run gets this share of the stream's frame period as a
+    /// wall-clock budget (set once the period is known, and again when it drifts by more than a
+    /// tenth), at least [`MIN_CALLBACK_BUDGET`]. `None` (offline, and replays that are not paced): only
+    /// the deterministic operation counts limit a callback, so results never depend on the load.
+    pub callback_budget_share: Option<f64>,
 }
+
+/// The least time a callback gets on a live stream: a period estimated from bursty arrivals must
+/// not starve it (no sensor stream primo reads is faster than 5 kHz).
+pub const MIN_CALLBACK_BUDGET: Duration = Duration::from_micros(200);
 
 impl Default for LoopOptions {
     fn default() -> Self {
@@ -65,6 +74,7 @@ impl Default for LoopOptions {
             max_seconds: None,
             poll_timeout: Duration::from_millis(100),
             status_every: None,
+            callback_budget_share: None,
         }
     }
 }
@@ -159,6 +169,7 @@ pub fn run(
     let mut late_frames = 0u64;
     let mut frames = 0u64;
     let mut errors_seen = session.errors_total();
+    let mut callback_budget: Option<Duration> = None;
     let end = loop {
         if observer.should_stop() {
             break LoopEnd::Stopped;
@@ -178,6 +189,13 @@ pub fn run(
         let arrival = device.last_arrival().unwrap_or_else(Instant::now);
         session.stages.acquire_us += arrival.elapsed().as_secs_f64() * 1e6;
         period.add(arrival);
+        if let (Some(share), Some(p)) = (options.callback_budget_share, period.seconds()) {
+            let budget = Duration::from_secs_f64(p * share).max(MIN_CALLBACK_BUDGET);
+            if callback_budget.is_none_or(|b| (b.as_secs_f64() / budget.as_secs_f64() - 1.0).abs() > 0.1) {
+                session.recipe.set_callback_time_budget(Some(budget));
+                callback_budget = Some(budget);
+            }
+        }
         observer.before_frame(session, &frame)?;
         let t0 = Instant::now();
         session.process(&frame).with_context(|| format!("frame {}", frame.index))?;
