@@ -31,7 +31,7 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn config(video: Option<PathBuf>) -> ViewerConfig {
-    ViewerConfig { addr: "127.0.0.1:0".parse().expect("address"), web_dir: root().join("web"), video }
+    ViewerConfig { addr: "127.0.0.1:0".parse().expect("address"), web_dir: root().join("web"), page_dir: None, video }
 }
 
 /// A GET over a fresh connection: (status, headers, body).
@@ -106,6 +106,115 @@ fn serves_the_page_and_only_the_page() {
         SceneAssets::default()
     )
     .is_err());
+}
+
+/// A `primo` binary copied to another folder has no source tree: the page comes from the binary. A
+/// web folder without page files (here an empty one, as `--web-dir` would give) serves the built-in
+/// page byte for byte, a folder with its own `viewer.css` serves that file instead, and the missing
+/// three.js answers with where it was looked for and how to install it.
+#[test]
+fn the_page_is_built_in() {
+    let empty = temp_dir("empty-web");
+    let config = |page_dir: Option<PathBuf>| ViewerConfig {
+        addr: "127.0.0.1:0".parse().expect("address"),
+        web_dir: empty.clone(),
+        page_dir,
+        video: None,
+    };
+    for page_dir in [None, Some(empty.clone())] {
+        let server = ViewerServer::start_live(config(page_dir.clone()), SceneAssets::default()).expect("starts");
+        for (route, file) in [
+            ("/", "index.html"),
+            ("/index.html", "index.html"),
+            ("/viewer.js", "viewer.js"),
+            ("/viewer.css", "viewer.css"),
+        ] {
+            let (status, _, body) = get(server.local_addr(), route, "");
+            let source = std::fs::read(root().join("web").join(file)).expect("page source");
+            assert_eq!(status, 200, "{route} with page folder {page_dir:?}");
+            assert!(
+                body == source,
+                "{route} is not the built-in {file} ({} bytes, {} expected)",
+                body.len(),
+                source.len()
+            );
+        }
+        let (status, _, body) = get(server.local_addr(), "/vendor/three/build/three.module.js", "");
+        let message = String::from_utf8_lossy(&body);
+        assert_eq!(status, 404);
+        let looked_at = empty.join("node_modules/three/build/three.module.js");
+        assert!(message.contains(&looked_at.display().to_string()), "names where it looked: {message}");
+        assert!(message.contains("npm ci --prefix web"), "says how to install it: {message}");
+    }
+    let css = "/* a page under development */ body { color: red; }";
+    std::fs::write(empty.join("viewer.css"), css).expect("css written");
+    let server = ViewerServer::start_live(config(Some(empty.clone())), SceneAssets::default()).expect("starts");
+    let (status, head, body) = get(server.local_addr(), "/viewer.css", "");
+    assert_eq!((status, body.as_slice()), (200, css.as_bytes()), "the folder's own file");
+    assert!(head.to_ascii_lowercase().contains("text/css"), "{head}");
+    let (_, _, js) = get(server.local_addr(), "/viewer.js", "");
+    assert_eq!(js, std::fs::read(root().join("web/viewer.js")).expect("source"), "the rest stays built in");
+    let _ = std::fs::remove_dir_all(&empty);
+}
+
+/// The scene gives each bone the radius its capsule is drawn with: on the default humanoid the trunk
+/// is thicker than the thighs, the thighs than the shanks, the upper arms than the forearms, the
+/// head a head (0.08 to 0.11 m), in plausible sizes in metres.
+#[test]
+fn scene_sizes_the_body_from_the_skeleton() {
+    let skeleton = humanoid();
+    let scene = viewer::messages::skeleton_scene(&skeleton, skeleton.up, "live", "t", 100.0);
+    let r = |name: &str| scene.joints[skeleton.joint_index(name).expect("joint")].radius_m as f64;
+    let json = serde_json::to_value(&scene).expect("JSON");
+    assert_eq!(json["joints"][skeleton.joint_index("l_knee").expect("knee")]["radius_m"].as_f64(), Some(r("l_knee")));
+    let (trunk, thigh, shank) = (r("vt10"), r("l_knee"), r("l_ankle"));
+    let (upper_arm, forearm, hand, head) = (r("l_elbow"), r("l_wrist"), r("l_hand_tip"), r("skull_tip"));
+    eprintln!("humanoid radii (m): trunk {trunk}, thigh {thigh}, shank {shank}, upper arm {upper_arm}, forearm {forearm}, hand {hand}, head {head}");
+    assert!(trunk > thigh && thigh > shank, "trunk {trunk}, thigh {thigh}, shank {shank}");
+    assert!(upper_arm > forearm && forearm > hand, "upper arm {upper_arm}, forearm {forearm}, hand {hand}");
+    assert!((0.06..0.1).contains(&thigh) && (0.025..0.045).contains(&forearm), "thigh {thigh}, forearm {forearm}");
+    assert!((0.08..0.11).contains(&head), "head {head}");
+    assert_eq!(scene.joints[skeleton.root()].radius_m, 0.0);
+}
+
+/// Imported rigs of other sizes, units and joint counts: the CMU skeleton (no fingers) and the game
+/// rig with fingers, a root on the floor and centimetres. A finger is thinner than a forearm, a
+/// forearm than a thigh, and the rig's floor-to-hips bone is drawn thin.
+#[test]
+fn imported_rigs_get_a_body() {
+    let data = root().join("../shared/data/bvh");
+    if !data.is_dir() {
+        eprintln!("skipped: imported_rigs_get_a_body: ../shared/data/bvh is absent (see ../shared/data/SOURCES.md)");
+        return;
+    }
+    let cmu = recordings::bvh::read_bvh(&data.join("cmu_01_01.bvh"), 0.0254 / 0.45).expect("CMU BVH reads").skeleton;
+    let rig = recordings::bvh::read_bvh(&data.join("cmu_02_01_walk_ccrig.bvh"), 0.01).expect("rig BVH reads").skeleton;
+    for (sk, thigh, forearm, finger) in [
+        (&cmu, "LeftUpLeg", "LeftForeArm", None),
+        (&rig, "CC_Base_L_Thigh", "CC_Base_L_Forearm", Some("CC_Base_L_Index2")),
+    ] {
+        let radii = viewer::body::segment_radii_m(sk);
+        let size = viewer::body::skeleton_size_m(sk);
+        // A bone's radius is stored on its child joint.
+        let bone = |parent: &str| {
+            let p = sk.joint_index(parent).unwrap_or_else(|| panic!("{}: no joint {parent}", sk.name));
+            sk.children(p).iter().map(|&c| radii[c]).fold(0.0, f64::max)
+        };
+        let (t, f) = (bone(thigh), bone(forearm));
+        eprintln!("{}: size {size:.2} m, thigh {t:.3} m, forearm {f:.3} m", sk.name);
+        assert!((1.4..2.2).contains(&size), "{}: size {size} m", sk.name);
+        assert!((0.05..0.11).contains(&t) && (0.02..0.05).contains(&f) && f < t, "{}: thigh {t}, forearm {f}", sk.name);
+        if let Some(finger) = finger {
+            let g = bone(finger);
+            assert!(g < 0.5 * f && g > 0.0, "{}: finger {g}, forearm {f}", sk.name);
+        }
+    }
+    let hips = rig.joint_index("CC_Base_Hip").expect("hip joint");
+    assert!(radii_of(&rig)[hips] < 0.02, "the rig's root-to-hips bone: {} m", radii_of(&rig)[hips]);
+}
+
+fn radii_of(sk: &Skeleton) -> Vec<f64> {
+    viewer::body::segment_radii_m(sk)
 }
 
 /// A client receives the scene (skeleton, sensors, constraints by level) and then frames with joint

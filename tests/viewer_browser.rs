@@ -1,7 +1,7 @@
 //! The viewer in a real browser: `primo run --view` on the bundled sample with a watched copy of the
 //! clarinet recipe, and `web/tests/viewer.spec.mjs` driving headless Chromium through playwright-core
-//! (page loads, skeleton pixels on a screenshot, frames stream, the panel follows recipe reloads and
-//! errors); and `primo view` of a short run with a reference video that Chromium itself recorded
+//! (page loads, the body drawn as volumes on a screenshot, frames stream, the panel follows recipe
+//! reloads and errors); and `primo view` of a short run with a reference video that Chromium itself recorded
 //! (`web/tests/video.spec.mjs`: MediaRecorder on a canvas, no ffmpeg), whose element must follow the
 //! timeline. Skips with a message when Chromium, node or `web/node_modules` is missing, except under CI
 //! (the `CI` variable set), where that is a failure.
@@ -139,7 +139,8 @@ fn reference_video_in_headless_chromium() {
         .arg(&report)
         .args(["--addr", &addr, "--video-offset", "0.5", "--video"])
         .arg(&webm)
-        .env("PRIMO_WEB_DIR", root().join("web"))
+        // The page built into this primo, and three.js from web/ of the source tree.
+        .env_remove("PRIMO_WEB_DIR")
         .stdout(Stdio::null())
         .stderr(Stdio::from(std::fs::File::create(&log_path).expect("log file")))
         .spawn()
@@ -186,7 +187,8 @@ fn viewer_page_in_headless_chromium() {
         .arg(&recipe)
         .args(["--view", &addr, "--watch", "--quiet", "--online", "--frames", "6000"])
         .args(["--prop", "CLAR_TOP:CLAR_BELL"])
-        .env("PRIMO_WEB_DIR", root().join("web"))
+        // The page built into this primo, and three.js from web/ of the source tree.
+        .env_remove("PRIMO_WEB_DIR")
         .stdout(Stdio::null())
         .stderr(Stdio::from(log))
         .spawn()

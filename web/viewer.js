@@ -13,6 +13,8 @@ const state = {
   framesSkipped: 0,
   framesRendered: 0,
   lastFrame: null,
+  /** The frame on screen (lastFrame may be newer and not drawn yet). */
+  drawnFrame: null,
   error: null,
 };
 window.primoViewer = state;
@@ -35,8 +37,9 @@ try {
   throw e;
 }
 
-const BONE_COLOR = 0xe9d8a6; // flat (unlit): the browser test looks for this colour on screen
-const JOINT_COLOR = 0xc9b27c;
+// A warm clay colour, lit: the browser test finds the body on screen by this hue (its saturation
+// sets it apart from the orange and vermillion of the priority levels).
+const BODY_COLOR = 0xd2b48c;
 const SENSOR_COLOR = 0x37d0ff;
 const SENSOR_MISSING_COLOR = 0x6a6f76;
 
@@ -51,6 +54,14 @@ world.add(new THREE.HemisphereLight(0xffffff, 0x404048, 2.2));
 const sun = new THREE.DirectionalLight(0xffffff, 1.6);
 world.add(sun);
 
+/** Where a world point is drawn, in CSS pixels of the page (for the browser test). */
+state.project = (p) => {
+  const v = new THREE.Vector3(p[0], p[1], p[2]).project(camera);
+  const r = canvas.getBoundingClientRect();
+  return [r.left + (v.x + 1) / 2 * r.width, r.top + (1 - v.y) / 2 * r.height];
+};
+state.bodyColor = BODY_COLOR;
+
 let controls = null;
 let dirty = true;
 const requestRender = () => { dirty = true; };
@@ -58,9 +69,21 @@ const requestRender = () => { dirty = true; };
 const unitCylinder = new THREE.CylinderGeometry(1, 1, 1, 10, 1);
 unitCylinder.translate(0, 0.5, 0); // from y = 0 to y = 1, scaled and turned onto a segment
 const unitSphere = new THREE.SphereGeometry(1, 16, 10);
+// The body's capsules: a cylinder and two spheres each, finer than the markers' shapes. A scaled
+// three.js CapsuleGeometry would stretch its caps; separate spheres stay round at any length.
+const bodyCylinder = new THREE.CylinderGeometry(1, 1, 1, 24, 1, true);
+bodyCylinder.translate(0, 0.5, 0);
+const bodySphere = new THREE.SphereGeometry(1, 24, 16);
 const yAxis = new THREE.Vector3(0, 1, 0);
 const tmpA = new THREE.Vector3();
 const tmpB = new THREE.Vector3();
+
+/** Draws `mesh` over the body: the sensors and constraint errors must stay visible on a volume. */
+function onTop(mesh) {
+  mesh.renderOrder = 2;
+  mesh.material.depthTest = false;
+  return mesh;
+}
 
 /** Lays a unit-cylinder mesh from a to b with a radius. */
 function placeSegment(mesh, a, b, radius) {
@@ -71,6 +94,21 @@ function placeSegment(mesh, a, b, radius) {
   mesh.position.copy(a);
   mesh.quaternion.setFromUnitVectors(yAxis, tmpB.divideScalar(len));
   mesh.scale.set(radius, len, radius);
+}
+
+/** Lays a body capsule from joint a to joint b. A leaf's far cap ends at its joint (a head's top, a
+ *  fingertip) instead of bulging past it; the other caps are centred on the joints, so that the
+ *  capsules of neighbouring bones overlap there like a limb's joint. */
+function placeCapsule(seg, a, b) {
+  let end = b;
+  if (seg.leaf) {
+    tmpA.subVectors(b, a);
+    const len = tmpA.length();
+    end = len > seg.radius ? b.clone().addScaledVector(tmpA, -seg.radius / len) : a;
+  }
+  seg.capA.position.copy(a);
+  seg.capB.position.copy(end);
+  placeSegment(seg.cylinder, a, end, seg.radius);
 }
 
 const vec = (arr, i) => new THREE.Vector3(arr[3 * i], arr[3 * i + 1], arr[3 * i + 2]);
@@ -100,24 +138,29 @@ function buildScene(scene) {
   grid.quaternion.setFromUnitVectors(yAxis, up);
   group.add(grid);
 
-  const boneMat = new THREE.MeshBasicMaterial({ color: BONE_COLOR });
-  const jointMat = new THREE.MeshLambertMaterial({ color: JOINT_COLOR });
-  const bones = scene.joints.map((j) => {
-    if (j.parent === null || j.parent === undefined) return null;
-    const m = new THREE.Mesh(unitCylinder, boneMat);
-    group.add(m);
-    return m;
+  // The body: one capsule per bone, from the parent joint to the joint, with the radius the scene
+  // gives (sized from the skeleton, src/viewer/body.rs). A segment with an OBJ mesh (--mesh) is drawn
+  // by its mesh instead: the bones that leave the mesh's joint belong to that segment.
+  const bodyMat = new THREE.MeshStandardMaterial({ color: BODY_COLOR, roughness: 0.75, metalness: 0 });
+  const meshJoints = new Set((scene.meshes ?? []).map((m) => m.joint));
+  const hasChild = new Set(scene.joints.map((j) => j.parent).filter((p) => p !== null && p !== undefined));
+  const segments = scene.joints.map((j, i) => {
+    const r = j.radius_m ?? 0;
+    if (j.parent === null || j.parent === undefined || !(r > 0) || meshJoints.has(j.parent)) return null;
+    const seg = { radius: r, leaf: !hasChild.has(i),
+      cylinder: new THREE.Mesh(bodyCylinder, bodyMat), capA: new THREE.Mesh(bodySphere, bodyMat),
+      capB: new THREE.Mesh(bodySphere, bodyMat) };
+    seg.capA.scale.setScalar(r);
+    seg.capB.scale.setScalar(r);
+    group.add(seg.cylinder, seg.capA, seg.capB);
+    return seg;
   });
-  const joints = scene.joints.map(() => {
-    const m = new THREE.Mesh(unitSphere, jointMat);
-    m.scale.setScalar(0.018);
-    group.add(m);
-    return m;
-  });
-  const sensorMat = new THREE.MeshLambertMaterial({ color: SENSOR_COLOR, emissive: 0x0a3040 });
-  const missingMat = new THREE.MeshLambertMaterial({ color: SENSOR_MISSING_COLOR, transparent: true, opacity: 0.6 });
+  const sensorMat = new THREE.MeshLambertMaterial({ color: SENSOR_COLOR, emissive: 0x0a3040, depthTest: false });
+  const missingMat = new THREE.MeshLambertMaterial({ color: SENSOR_MISSING_COLOR, transparent: true, opacity: 0.6,
+    depthTest: false });
   const sensors = scene.sensors.map(() => {
     const m = new THREE.Mesh(new THREE.OctahedronGeometry(0.022), sensorMat);
+    m.renderOrder = 2;
     m.visible = false;
     group.add(m);
     return m;
@@ -128,7 +171,8 @@ function buildScene(scene) {
   comFloor.quaternion.setFromUnitVectors(new THREE.Vector3(0, 0, 1), up);
   comFloor.visible = false;
   group.add(comFloor);
-  const comDrop = new THREE.Mesh(unitCylinder, new THREE.MeshBasicMaterial({ color: 0xff5c8a, transparent: true, opacity: 0.5 }));
+  const comDrop = onTop(new THREE.Mesh(unitCylinder,
+    new THREE.MeshBasicMaterial({ color: 0xff5c8a, transparent: true, opacity: 0.5 })));
   comDrop.visible = false;
   group.add(comDrop);
   const supportLine = new THREE.LineLoop(new THREE.BufferGeometry(),
@@ -163,7 +207,7 @@ function buildScene(scene) {
     return { def: s, mesh: m };
   });
   world.add(group);
-  body = { group, bones, joints, sensors, sensorMat, missingMat, comFloor, comDrop, supportLine, supportFill, props, meshes,
+  body = { group, segments, sensors, sensorMat, missingMat, comFloor, comDrop, supportLine, supportFill, props, meshes,
     constraints: new Map(), lastSensor: [], framed, up, key: structureKey(scene) };
   if (!controls) {
     camera.up.copy(up);
@@ -171,7 +215,8 @@ function buildScene(scene) {
     controls.addEventListener('change', requestRender);
   }
   $('title').textContent = scene.title || 'primo';
-  $('legend').textContent = 'bones · joints · ◆ sensors (grey: missing) · lines: constraint error by level · ' +
+  $('legend').textContent = 'body sized from the skeleton · ◆ sensors (grey: missing) · ' +
+    'lines: constraint error by level · ' +
     'ring: centre of mass on the floor · green: support polygon';
   requestRender();
 }
@@ -182,7 +227,7 @@ function constraintGlyph(c) {
   if (!g || g.level !== c.level) {
     if (g) { body.group.remove(g.line); body.group.remove(g.goal); }
     const mat = new THREE.MeshBasicMaterial({ color: levelColor(c.level) });
-    g = { level: c.level, line: new THREE.Mesh(unitCylinder, mat), goal: new THREE.Mesh(unitSphere, mat) };
+    g = { level: c.level, line: onTop(new THREE.Mesh(unitCylinder, mat)), goal: onTop(new THREE.Mesh(unitSphere, mat)) };
     g.goal.scale.setScalar(0.012);
     body.group.add(g.line, g.goal);
     body.constraints.set(c.id, g);
@@ -209,13 +254,13 @@ function frameCamera(frame) {
 
 function drawFrame(frame) {
   if (!body) return;
+  state.drawnFrame = frame;
   const s = state.scene;
   const nj = Math.min(s.joints.length, frame.joints_m.length / 3);
   for (let i = 0; i < nj; i++) {
-    const p = vec(frame.joints_m, i);
-    body.joints[i].position.copy(p);
+    const seg = body.segments[i];
     const parent = s.joints[i].parent;
-    if (body.bones[i] && parent !== null && parent < nj) placeSegment(body.bones[i], vec(frame.joints_m, parent), p, 0.011);
+    if (seg && parent !== null && parent < nj) placeCapsule(seg, vec(frame.joints_m, parent), vec(frame.joints_m, i));
   }
   for (let i = 0; i < body.sensors.length; i++) {
     const m = body.sensors[i];

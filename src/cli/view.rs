@@ -28,7 +28,8 @@ pub struct ViewerArgs {
     /// Video time of frame time 0, seconds (the video shows frame time t at t + offset).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub video_offset: f64,
-    /// The viewer's page folder (default: PRIMO_WEB_DIR, else web/ of the source tree).
+    /// A web folder (default: PRIMO_WEB_DIR, else web/ of the source tree): three.js comes from its
+    /// node_modules/three, and its index.html, viewer.js, viewer.css replace the built-in page.
     #[arg(long)]
     pub web_dir: Option<PathBuf>,
 }
@@ -63,15 +64,14 @@ pub struct ViewArgs {
     pub viewer: ViewerArgs,
 }
 
-/// The page's folder: `--web-dir`, else `PRIMO_WEB_DIR`, else `web/` of the source tree.
+/// The web folder that was asked for: `--web-dir`, else `PRIMO_WEB_DIR`.
+fn chosen_web_dir(args: &ViewerArgs) -> Option<PathBuf> {
+    args.web_dir.clone().or_else(|| std::env::var_os("PRIMO_WEB_DIR").map(PathBuf::from))
+}
+
+/// Where three.js is looked for: the chosen web folder, else `web/` of the source tree.
 pub fn web_dir(args: &ViewerArgs) -> PathBuf {
-    if let Some(d) = &args.web_dir {
-        return d.clone();
-    }
-    if let Some(d) = std::env::var_os("PRIMO_WEB_DIR") {
-        return PathBuf::from(d);
-    }
-    super::project_dir().join("web")
+    chosen_web_dir(args).unwrap_or_else(|| super::project_dir().join("web"))
 }
 
 /// Parses a `--view` address: `HOST:PORT`, `:PORT` or `PORT` (host 127.0.0.1), loopback only.
@@ -107,7 +107,8 @@ pub fn scene_assets(args: &ViewerArgs, skeleton: &Skeleton) -> anyhow::Result<Sc
 }
 
 fn config(addr: SocketAddr, args: &ViewerArgs) -> ViewerConfig {
-    ViewerConfig { addr, web_dir: web_dir(args), video: args.video.clone() }
+    // The page itself is built in; only a folder the user chose replaces it.
+    ViewerConfig { addr, web_dir: web_dir(args), page_dir: chosen_web_dir(args), video: args.video.clone() }
 }
 
 fn warn_if_three_missing(web: &Path) {

@@ -37,6 +37,9 @@ pub struct JointInfo {
     pub name: String,
     /// Index of the parent joint; `None` for the root.
     pub parent: Option<usize>,
+    /// Radius of the capsule the page draws from the parent to this joint, metres (0 for the root;
+    /// see [`super::body`]).
+    pub radius_m: f32,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -135,7 +138,12 @@ pub fn skeleton_scene(skeleton: &Skeleton, up: UpAxis, mode: &str, title: &str, 
         rate_hz,
         up: point(up.vector()),
         skeleton_name: skeleton.name.clone(),
-        joints: skeleton.joints().iter().map(|j| JointInfo { name: j.name.clone(), parent: j.parent }).collect(),
+        joints: skeleton
+            .joints()
+            .iter()
+            .zip(super::body::segment_radii_m(skeleton))
+            .map(|(j, radius_m)| JointInfo { name: j.name.clone(), parent: j.parent, radius_m: round4(radius_m) })
+            .collect(),
         sensors: Vec::new(),
         constraints: Vec::new(),
         level_colors: (1..=8).map(|level| LevelColor { level, color: crate::plot::level_color_hex(level) }).collect(),

@@ -13,6 +13,7 @@
 //! `/scene.json` and `/frames.json` and plays them on a timeline.
 
 pub mod assets;
+pub mod body;
 pub mod messages;
 pub mod recorded;
 mod server;
@@ -211,11 +212,13 @@ pub fn three_installed(web_dir: &std::path::Path) -> bool {
     web_dir.join("node_modules/three/build/three.module.js").is_file()
 }
 
-/// The message printed when three.js is missing.
+/// The message printed (and served to the page) when three.js is missing: the file looked for, and
+/// how to install it there.
 pub fn three_missing_message(web_dir: &std::path::Path) -> String {
     format!(
-        "the viewer page needs three.js, which is not installed in {}: run `npm ci --prefix web` in the repository \
-         (or set PRIMO_WEB_DIR / --web-dir to a web folder that has node_modules/three)",
-        web_dir.join("node_modules").display()
+        "the viewer page needs three.js, which is not installed: {} does not exist. Install it with \
+         `npm ci --prefix web` in the primo repository, or point --web-dir (or PRIMO_WEB_DIR) to a folder \
+         that has node_modules/three",
+        web_dir.join("node_modules/three/build/three.module.js").display()
     )
 }

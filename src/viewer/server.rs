@@ -17,8 +17,11 @@ use tiny_http::{Header, Request, Response, StatusCode};
 pub struct ViewerConfig {
     /// A loopback address (`127.0.0.1:0` picks a free port).
     pub addr: SocketAddr,
-    /// The folder with `index.html`, `viewer.js`, `viewer.css` and `node_modules/three`.
+    /// The folder with `node_modules/three` (three.js is installed with npm, not built in).
     pub web_dir: PathBuf,
+    /// A folder whose `index.html`, `viewer.js` and `viewer.css` replace the built-in ones where it
+    /// has them (`--web-dir`: work on the page without rebuilding); `None` serves the built-in page.
+    pub page_dir: Option<PathBuf>,
     /// The reference video file, served at `/video`.
     pub video: Option<PathBuf>,
 }
@@ -83,7 +86,7 @@ impl ViewerServer {
         // write.
         let (tx, rx) = std::sync::mpsc::channel();
         let addr = config.addr;
-        let web_dir = config.web_dir.clone();
+        let dirs = Dirs { web: config.web_dir.clone(), page: config.page_dir.clone() };
         let video = config.video.clone();
         let shared2 = shared.clone();
         std::thread::Builder::new().name("viewer-http".into()).spawn(move || {
@@ -92,7 +95,7 @@ impl ViewerServer {
                 Ok(server) => {
                     let server = Arc::new(server);
                     let _ = tx.send(Ok(server.clone()));
-                    accept_loop(&server, &shared2, &web_dir, video.as_deref());
+                    accept_loop(&server, &shared2, &dirs, video.as_deref());
                 }
                 Err(e) => {
                     let _ = tx.send(Err(anyhow::anyhow!("viewer: cannot listen on {addr}: {e}")));
@@ -154,19 +157,46 @@ fn block_sigpipe() {
 #[cfg(not(unix))]
 fn block_sigpipe() {}
 
-fn accept_loop(server: &tiny_http::Server, shared: &Arc<Shared>, web_dir: &Path, video: Option<&Path>) {
+/// Where the server finds what it does not build in: three.js, and the page files that replace the
+/// built-in ones.
+#[derive(Clone)]
+struct Dirs {
+    web: PathBuf,
+    page: Option<PathBuf>,
+}
+
+/// The page, built into the binary: a `primo` copied anywhere serves it, and it always matches the
+/// messages this binary sends.
+const BUILT_IN_PAGE: [(&str, &str); 3] = [
+    ("index.html", include_str!("../../web/index.html")),
+    ("viewer.js", include_str!("../../web/viewer.js")),
+    ("viewer.css", include_str!("../../web/viewer.css")),
+];
+
+/// A page file: from the page folder when one is given and has it, else the built-in one.
+fn page_file(name: &str, page_dir: Option<&Path>) -> Response<std::io::Cursor<Vec<u8>>> {
+    if let Some(data) = page_dir.and_then(|d| std::fs::read(d.join(name)).ok()) {
+        return bytes(data, content_type(Path::new(name)));
+    }
+    match BUILT_IN_PAGE.iter().find(|(n, _)| *n == name) {
+        Some((_, built_in)) => bytes(built_in.as_bytes().to_vec(), content_type(Path::new(name))),
+        None => text(404, &format!("not found: /{name}")),
+    }
+}
+
+fn accept_loop(server: &tiny_http::Server, shared: &Arc<Shared>, dirs: &Dirs, video: Option<&Path>) {
     for request in server.incoming_requests() {
         if shared.shutdown.load(Ordering::SeqCst) {
             break;
         }
         let shared = shared.clone();
-        let web_dir = web_dir.to_path_buf();
+        let dirs = dirs.clone();
         let video = video.map(Path::to_path_buf);
         // One thread per request: a WebSocket lives as long as its page, and a video or the
         // recorded frames may take a while to send; requests are few (one page on loopback).
         let spawned = std::thread::Builder::new()
             .name("viewer-request".into())
-            .spawn(move || handle(request, &shared, &web_dir, video.as_deref()));
+            .spawn(move || handle(request, &shared, &dirs, video.as_deref()));
         if let Err(e) = spawned {
             eprintln!("viewer: cannot start a request thread: {e}");
         }
@@ -211,15 +241,14 @@ fn content_type(path: &Path) -> &'static str {
     }
 }
 
-/// A file of the page. A missing three.js answers with the setup instruction.
-fn file(path: &Path) -> Response<std::io::Cursor<Vec<u8>>> {
-    match std::fs::read(path) {
-        Ok(data) => bytes(data, content_type(path)),
-        Err(_) if path.components().any(|c| c.as_os_str() == "node_modules") => {
-            let web = path.ancestors().find(|p| p.ends_with("web")).unwrap_or(path);
-            text(404, &super::three_missing_message(web))
-        }
-        Err(_) => text(404, &format!("not found: {}", path.display())),
+/// A file of three.js (`rest` checked by [`vendor_path`]). When three.js is not installed at all the
+/// answer is the setup instruction, which the page shows.
+fn three_file(web_dir: &Path, rest: &str) -> Response<std::io::Cursor<Vec<u8>>> {
+    let path = web_dir.join("node_modules/three").join(rest);
+    match std::fs::read(&path) {
+        Ok(data) => bytes(data, content_type(&path)),
+        Err(_) if !super::three_installed(web_dir) => text(404, &super::three_missing_message(web_dir)),
+        Err(e) => text(404, &format!("{}: {e}", path.display())),
     }
 }
 
@@ -232,12 +261,12 @@ fn vendor_path(rest: &str) -> Option<&str> {
     (plain && (rest.starts_with("build/") || rest.starts_with("examples/jsm/"))).then_some(rest)
 }
 
-fn handle(request: Request, shared: &Arc<Shared>, web_dir: &Path, video: Option<&Path>) {
+fn handle(request: Request, shared: &Arc<Shared>, dirs: &Dirs, video: Option<&Path>) {
     let url = request.url().to_string();
     let path = url.split(['?', '#']).next().unwrap_or("/");
     let response = match path {
-        "/" | "/index.html" => file(&web_dir.join("index.html")),
-        "/viewer.js" | "/viewer.css" => file(&web_dir.join(&path[1..])),
+        "/" | "/index.html" => page_file("index.html", dirs.page.as_deref()),
+        "/viewer.js" | "/viewer.css" => page_file(&path[1..], dirs.page.as_deref()),
         "/ws" => return serve_websocket(request, shared),
         "/scene.json" => {
             let scene = shared.scene();
@@ -253,7 +282,7 @@ fn handle(request: Request, shared: &Arc<Shared>, web_dir: &Path, video: Option<
         "/video" => return serve_video(request, video),
         "/favicon.ico" => text(204, ""),
         p => match p.strip_prefix("/vendor/three/").and_then(vendor_path) {
-            Some(rest) => file(&web_dir.join("node_modules/three").join(rest)),
+            Some(rest) => three_file(&dirs.web, rest),
             None => text(404, &format!("not found: {p}")),
         },
     };

@@ -2,7 +2,8 @@
 // `primo run --view` and passes the environment below), or by hand:
 //   PRIMO_URL=http://127.0.0.1:7420/ PRIMO_RECIPE=/tmp/copy.rhai node web/tests/viewer.spec.mjs
 // Headless Chromium (Debian's /usr/bin/chromium, or CHROMIUM) driven by playwright-core: the page
-// loads, the skeleton is drawn (pixels of a screenshot, not the DOM), frames stream and the panel's
+// loads, the body is drawn as volumes (pixels of a screenshot, not the DOM: body-coloured pixels, and
+// a solid block of them where the trunk projects, wider than any stick), frames stream and the panel's
 // frame counter advances; with PRIMO_RECIPE (a copy of the recipe that the session watches) the
 // recipe is edited and the panel must show the new generation and level, then a syntax error, then
 // the error marked as fixed after a good reload. Screenshots go to PRIMO_OUT (default
@@ -14,16 +15,24 @@ import { Checks, launch, outDir, sleep, waitInPage } from './browser.mjs';
 
 const url = process.env.PRIMO_URL ?? 'http://127.0.0.1:7420/';
 const recipe = process.env.PRIMO_RECIPE;
-const BONE = [0xe9, 0xd8, 0xa6]; // BONE_COLOR of viewer.js (flat, unlit)
 const PANEL_WIDTH = 340;
+/** The trunk block is square, 2 * half + 1 pixels on a side, at least this wide: a stick figure's
+ *  bones (6 to 7 pixels wide at the default framing) cannot fill it. */
+const MIN_BLOCK_HALF_PX = 5;
 
 const checks = new Checks();
 const check = (name, ok, detail = '') => checks.check(name, ok, detail);
 const { context, page, consoleErrors, userDataDir } = await launch('primo-chromium-', []);
 
-/** Counts screenshot pixels of the 3-D area near the bone colour, and distinct colours, in the page. */
-async function analyse(png) {
-  return page.evaluate(async ({ b64, bone, panel }) => {
+/**
+ * Reads the screenshot in the page: pixels of the body colour in the 3-D area, distinct colours, and
+ * the share of body-coloured pixels in a square block of `half` pixels either side of `centre`. The
+ * body is lit, so its pixels are shades of its colour: a pixel counts when its hue is within 14
+ * degrees of the body colour's, with a clay-like saturation and not in shadow (the levels' orange
+ * and vermillion are far more saturated, the background and grid grey-blue).
+ */
+async function analyse(png, centre, half) {
+  return page.evaluate(async ({ b64, panel, centre, half }) => {
     const img = new Image();
     img.src = 'data:image/png;base64,' + b64;
     await img.decode();
@@ -33,15 +42,77 @@ async function analyse(png) {
     g.drawImage(img, 0, 0);
     const w = img.width - panel;
     const d = g.getImageData(0, 0, w, img.height).data;
-    let boneish = 0;
+    const hsv = (r, gg, b) => {
+      const max = Math.max(r, gg, b); const min = Math.min(r, gg, b); const delta = max - min;
+      let h = 0;
+      if (delta > 0) {
+        if (max === r) h = 60 * (((gg - b) / delta) % 6);
+        else if (max === gg) h = 60 * ((b - r) / delta + 2);
+        else h = 60 * ((r - gg) / delta + 4);
+      }
+      return [(h + 360) % 360, max === 0 ? 0 : delta / max, max / 255];
+    };
+    const c0 = window.primoViewer.bodyColor;
+    const [bodyHue] = hsv(c0 >> 16 & 255, c0 >> 8 & 255, c0 & 255);
+    const isBody = (i) => {
+      const [h, s, v] = hsv(d[i], d[i + 1], d[i + 2]);
+      const dh = Math.min(Math.abs(h - bodyHue), 360 - Math.abs(h - bodyHue));
+      return dh < 14 && s > 0.12 && s < 0.62 && v > 0.3;
+    };
+    let bodyPixels = 0;
     const colours = new Set();
     for (let i = 0; i < d.length; i += 4) {
-      const [r, gg, b] = [d[i], d[i + 1], d[i + 2]];
-      if (Math.abs(r - bone[0]) < 14 && Math.abs(gg - bone[1]) < 14 && Math.abs(b - bone[2]) < 14) boneish++;
-      colours.add((r >> 4) << 8 | (gg >> 4) << 4 | (b >> 4));
+      if (isBody(i)) bodyPixels++;
+      colours.add((d[i] >> 4) << 8 | (d[i + 1] >> 4) << 4 | (d[i + 2] >> 4));
     }
-    return { boneish, colours: colours.size, width: w, height: img.height };
-  }, { b64: png.toString('base64'), bone: BONE, panel: PANEL_WIDTH });
+    let inBlock = 0; let blockPixels = 0;
+    const [cx, cy] = [Math.round(centre[0]), Math.round(centre[1])];
+    for (let y = cy - half; y <= cy + half; y++) {
+      for (let x = cx - half; x <= cx + half; x++) {
+        if (x < 0 || y < 0 || x >= w || y >= img.height) continue;
+        blockPixels++;
+        if (isBody(4 * (y * w + x))) inBlock++;
+      }
+    }
+    return { bodyPixels, colours: colours.size, blockShare: blockPixels ? inBlock / blockPixels : 0, blockPixels };
+  }, { b64: png.toString('base64'), panel: PANEL_WIDTH, centre, half });
+}
+
+/** The thickest bone of the drawn frame (the trunk): its middle on screen and its radius in pixels. */
+async function trunkOnScreen() {
+  return page.evaluate(() => {
+    const v = window.primoViewer;
+    const f = v.drawnFrame;
+    const joints = v.scene.joints;
+    const at = (i) => [0, 1, 2].map((k) => f.joints_m[3 * i + k]);
+    const length = (i) => Math.hypot(...at(i).map((x, k) => x - at(joints[i].parent)[k]));
+    // Of the thickest bones, the longest (a bone of length zero, such as a root's, is a ball).
+    let best = -1;
+    joints.forEach((j, i) => {
+      if (j.parent === null || !(length(i) > 1e-3)) return;
+      const r = j.radius_m; const rb = best < 0 ? -1 : joints[best].radius_m;
+      if (r > rb || (r === rb && length(i) > length(best))) best = i;
+    });
+    const [a, b] = [at(joints[best].parent), at(best)];
+    const mid = a.map((x, k) => (x + b[k]) / 2);
+    const centre = v.project(mid);
+    // The radius on screen: the longest projection of one radius across the bone, over the world
+    // axes made perpendicular to it (one of them lies nearly in the screen's plane).
+    const axis = b.map((x, k) => x - a[k]);
+    const across = [[1, 0, 0], [0, 1, 0], [0, 0, 1]].map((e) => {
+      const dot = e[0] * axis[0] + e[1] * axis[1] + e[2] * axis[2];
+      const n2 = axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2;
+      const p = e.map((x, k) => x - dot / n2 * axis[k]);
+      const len = Math.hypot(...p);
+      return len > 1e-6 ? p.map((x) => x / len) : null;
+    }).filter(Boolean);
+    let px = 0;
+    for (const u of across) {
+      const q = v.project(mid.map((x, k) => x + joints[best].radius_m * u[k]));
+      px = Math.max(px, Math.hypot(q[0] - centre[0], q[1] - centre[1]));
+    }
+    return { name: joints[best].name, radius_m: joints[best].radius_m, centre, radius_px: px };
+  });
 }
 
 const waitFor = (fn, arg, timeout, what) => waitInPage(page, fn, arg, timeout, what, 100);
@@ -59,8 +130,17 @@ try {
     `received ${await page.evaluate(() => window.primoViewer?.framesReceived)}`);
   await sleep(300);
   const shot = await page.screenshot({ path: path.join(outDir, 'viewer.png') });
-  const a = await analyse(shot);
-  check('skeleton drawn (bone-coloured pixels in the 3-D area)', a.boneish >= 150, `${a.boneish} pixels`);
+  const trunk = await trunkOnScreen();
+  // The block spans 80 % of the trunk's width; the clarinet and markers drawn over it may cover a few
+  // of its pixels.
+  const half = Math.max(MIN_BLOCK_HALF_PX, Math.floor(0.4 * trunk.radius_px));
+  const a = await analyse(shot, trunk.centre, half);
+  check('body drawn (body-coloured pixels in the 3-D area)', a.bodyPixels >= 15000, `${a.bodyPixels} pixels`);
+  check('the trunk is drawn as a volume (a solid block of body colour where it projects)',
+    trunk.radius_px >= 2 * MIN_BLOCK_HALF_PX && a.blockShare >= 0.8,
+    `${trunk.name}: radius ${trunk.radius_m} m = ${trunk.radius_px.toFixed(1)} px at ` +
+    `(${trunk.centre.map((x) => x.toFixed(0)).join(', ')}); ${(100 * a.blockShare).toFixed(0)} % of ` +
+    `${a.blockPixels} pixels body-coloured`);
   check('3-D area is not blank', a.colours >= 12, `${a.colours} colour buckets`);
   const webgl = await page.evaluate(() => !!document.getElementById('canvas').getContext('webgl2') ||
     !!document.getElementById('canvas').getContext('webgl'));
