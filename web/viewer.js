@@ -32,8 +32,14 @@ try {
   THREE = await import('three');
   ({ OrbitControls } = await import('three/addons/controls/OrbitControls.js'));
 } catch (e) {
-  showMessage('three.js could not be loaded (' + e + ').\n' +
-    'Install the page\'s libraries from the repository root with:  npm ci --prefix web');
+  // primo answers a missing three.js with where it looked and how to install it: show that.
+  let served = '';
+  try {
+    const res = await fetch('/vendor/three/build/three.module.js');
+    if (!res.ok) served = await res.text();
+  } catch (_) { /* the server is gone: the generic message below */ }
+  showMessage(served || ('three.js could not be loaded (' + e + ').\n' +
+    'Install the page\'s libraries from the repository root with:  npm ci --prefix web'));
   throw e;
 }
 

@@ -1,5 +1,6 @@
-//! The browser viewer: a loopback HTTP server for the page under `web/` and a WebSocket stream of
-//! solved frames (see `docs/viewer.md` for the protocol and the options).
+//! The browser viewer: a loopback HTTP server for the page (built in from `web/`, three.js from
+//! `web/node_modules`) and a WebSocket stream of solved frames (see `docs/viewer.md` for the protocol
+//! and the options). The page draws the body as capsules sized by [`body`].
 //!
 //! The engine is synchronous, so the server is too: `tiny_http` accepts requests on its own threads
 //! and every WebSocket client gets a thread of its own (`tungstenite` over the upgraded stream). The

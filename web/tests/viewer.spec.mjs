@@ -26,13 +26,13 @@ const { context, page, consoleErrors, userDataDir } = await launch('primo-chromi
 
 /**
  * Reads the screenshot in the page: pixels of the body colour in the 3-D area, distinct colours, and
- * the share of body-coloured pixels in a square block of `half` pixels either side of `centre`. The
+ * for each block (a centre and a half side, pixels) the share of its pixels of the body colour. The
  * body is lit, so its pixels are shades of its colour: a pixel counts when its hue is within 14
  * degrees of the body colour's, with a clay-like saturation and not in shadow (the levels' orange
  * and vermillion are far more saturated, the background and grid grey-blue).
  */
-async function analyse(png, centre, half) {
-  return page.evaluate(async ({ b64, panel, centre, half }) => {
+async function analyse(png, blocks) {
+  return page.evaluate(async ({ b64, panel, blocks }) => {
     const img = new Image();
     img.src = 'data:image/png;base64,' + b64;
     await img.decode();
@@ -65,53 +65,52 @@ async function analyse(png, centre, half) {
       if (isBody(i)) bodyPixels++;
       colours.add((d[i] >> 4) << 8 | (d[i + 1] >> 4) << 4 | (d[i + 2] >> 4));
     }
-    let inBlock = 0; let blockPixels = 0;
-    const [cx, cy] = [Math.round(centre[0]), Math.round(centre[1])];
-    for (let y = cy - half; y <= cy + half; y++) {
-      for (let x = cx - half; x <= cx + half; x++) {
-        if (x < 0 || y < 0 || x >= w || y >= img.height) continue;
-        blockPixels++;
-        if (isBody(4 * (y * w + x))) inBlock++;
+    const shares = blocks.map(({ centre, half }) => {
+      let inBlock = 0; let pixels = 0;
+      const [cx, cy] = [Math.round(centre[0]), Math.round(centre[1])];
+      for (let y = cy - half; y <= cy + half; y++) {
+        for (let x = cx - half; x <= cx + half; x++) {
+          if (x < 0 || y < 0 || x >= w || y >= img.height) continue;
+          pixels++;
+          if (isBody(4 * (y * w + x))) inBlock++;
+        }
       }
-    }
-    return { bodyPixels, colours: colours.size, blockShare: blockPixels ? inBlock / blockPixels : 0, blockPixels };
-  }, { b64: png.toString('base64'), panel: PANEL_WIDTH, centre, half });
+      return { share: pixels ? inBlock / pixels : 0, pixels };
+    });
+    return { bodyPixels, colours: colours.size, shares };
+  }, { b64: png.toString('base64'), panel: PANEL_WIDTH, blocks });
 }
 
-/** The thickest bone of the drawn frame (the trunk): its middle on screen and its radius in pixels. */
+/** The thickest bones of the drawn frame (the trunk; those within 10 % of the thickest, of nonzero
+ *  length: a root's bone of length zero is a ball): each one's middle on screen and radius in pixels. */
 async function trunkOnScreen() {
   return page.evaluate(() => {
     const v = window.primoViewer;
     const f = v.drawnFrame;
     const joints = v.scene.joints;
     const at = (i) => [0, 1, 2].map((k) => f.joints_m[3 * i + k]);
-    const length = (i) => Math.hypot(...at(i).map((x, k) => x - at(joints[i].parent)[k]));
-    // Of the thickest bones, the longest (a bone of length zero, such as a root's, is a ball).
-    let best = -1;
-    joints.forEach((j, i) => {
-      if (j.parent === null || !(length(i) > 1e-3)) return;
-      const r = j.radius_m; const rb = best < 0 ? -1 : joints[best].radius_m;
-      if (r > rb || (r === rb && length(i) > length(best))) best = i;
-    });
-    const [a, b] = [at(joints[best].parent), at(best)];
-    const mid = a.map((x, k) => (x + b[k]) / 2);
-    const centre = v.project(mid);
-    // The radius on screen: the longest projection of one radius across the bone, over the world
-    // axes made perpendicular to it (one of them lies nearly in the screen's plane).
-    const axis = b.map((x, k) => x - a[k]);
-    const across = [[1, 0, 0], [0, 1, 0], [0, 0, 1]].map((e) => {
-      const dot = e[0] * axis[0] + e[1] * axis[1] + e[2] * axis[2];
+    const bones = joints.map((j, i) => i).filter((i) => joints[i].parent !== null &&
+      Math.hypot(...at(i).map((x, k) => x - at(joints[i].parent)[k])) > 1e-3);
+    const thickest = Math.max(...bones.map((i) => joints[i].radius_m));
+    return bones.filter((i) => joints[i].radius_m >= 0.9 * thickest).map((i) => {
+      const [a, b] = [at(joints[i].parent), at(i)];
+      const mid = a.map((x, k) => (x + b[k]) / 2);
+      const centre = v.project(mid);
+      // The radius on screen: the longest projection of one radius across the bone, over the world
+      // axes made perpendicular to it (one of them lies nearly in the screen's plane).
+      const axis = b.map((x, k) => x - a[k]);
       const n2 = axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2;
-      const p = e.map((x, k) => x - dot / n2 * axis[k]);
-      const len = Math.hypot(...p);
-      return len > 1e-6 ? p.map((x) => x / len) : null;
-    }).filter(Boolean);
-    let px = 0;
-    for (const u of across) {
-      const q = v.project(mid.map((x, k) => x + joints[best].radius_m * u[k]));
-      px = Math.max(px, Math.hypot(q[0] - centre[0], q[1] - centre[1]));
-    }
-    return { name: joints[best].name, radius_m: joints[best].radius_m, centre, radius_px: px };
+      let px = 0;
+      for (const e of [[1, 0, 0], [0, 1, 0], [0, 0, 1]]) {
+        const dot = e[0] * axis[0] + e[1] * axis[1] + e[2] * axis[2];
+        const p = e.map((x, k) => x - dot / n2 * axis[k]);
+        const len = Math.hypot(...p);
+        if (!(len > 1e-6)) continue;
+        const q = v.project(mid.map((x, k) => x + joints[i].radius_m * p[k] / len));
+        px = Math.max(px, Math.hypot(q[0] - centre[0], q[1] - centre[1]));
+      }
+      return { name: joints[i].name, radius_m: joints[i].radius_m, centre, radius_px: px };
+    });
   });
 }
 
@@ -131,16 +130,17 @@ try {
   await sleep(300);
   const shot = await page.screenshot({ path: path.join(outDir, 'viewer.png') });
   const trunk = await trunkOnScreen();
-  // The block spans 80 % of the trunk's width; the clarinet and markers drawn over it may cover a few
-  // of its pixels.
-  const half = Math.max(MIN_BLOCK_HALF_PX, Math.floor(0.4 * trunk.radius_px));
-  const a = await analyse(shot, trunk.centre, half);
+  // Each block's side is 0.8 of its bone's radius on screen, well inside it. The clarinet and the
+  // markers drawn over the body may hide part of one block, so the best of the trunk's blocks counts.
+  const blocks = trunk.map((t) => ({ centre: t.centre, half: Math.max(MIN_BLOCK_HALF_PX, Math.floor(0.4 * t.radius_px)) }));
+  const a = await analyse(shot, blocks);
   check('body drawn (body-coloured pixels in the 3-D area)', a.bodyPixels >= 15000, `${a.bodyPixels} pixels`);
+  const best = a.shares.reduce((k, s, i) => (s.share > a.shares[k].share ? i : k), 0);
   check('the trunk is drawn as a volume (a solid block of body colour where it projects)',
-    trunk.radius_px >= 2 * MIN_BLOCK_HALF_PX && a.blockShare >= 0.8,
-    `${trunk.name}: radius ${trunk.radius_m} m = ${trunk.radius_px.toFixed(1)} px at ` +
-    `(${trunk.centre.map((x) => x.toFixed(0)).join(', ')}); ${(100 * a.blockShare).toFixed(0)} % of ` +
-    `${a.blockPixels} pixels body-coloured`);
+    trunk.length > 0 && trunk[best].radius_px >= 2 * MIN_BLOCK_HALF_PX && a.shares[best].share >= 0.9,
+    trunk.map((t, i) => `${t.name}: radius ${t.radius_m} m = ${t.radius_px.toFixed(1)} px at ` +
+      `(${t.centre.map((x) => x.toFixed(0)).join(', ')}), ${(100 * a.shares[i].share).toFixed(0)} % of ` +
+      `${a.shares[i].pixels} pixels body-coloured`).join('; '));
   check('3-D area is not blank', a.colours >= 12, `${a.colours} colour buckets`);
   const webgl = await page.evaluate(() => !!document.getElementById('canvas').getContext('webgl2') ||
     !!document.getElementById('canvas').getContext('webgl'));
