@@ -208,6 +208,20 @@ fn imported_rigs_get_a_body() {
             let g = bone(finger);
             assert!(g < 0.5 * f && g > 0.0, "{}: finger {g}, forearm {f}", sk.name);
         }
+        // The head is found without its name: the widest end of the body lies in the head.
+        let ends = viewer::body::body_ends(sk);
+        let head = (0..sk.joint_count())
+            .filter(|&j| ends[j])
+            .max_by(|&a, &b| radii[a].total_cmp(&radii[b]))
+            .expect("the skeleton has ends");
+        let in_head = sk.chain_to_root(head).iter().any(|&j| sk.joint(j).name.contains("Head"));
+        assert!(in_head, "{}: the widest end is {}", sk.name, sk.joint(head).name);
+        assert!(
+            radii[head] >= viewer::body::HEAD_RADIUS_PER_HEIGHT * size * 0.999,
+            "{}: head {}",
+            sk.name,
+            radii[head]
+        );
     }
     let hips = rig.joint_index("CC_Base_Hip").expect("hip joint");
     assert!(radii_of(&rig)[hips] < 0.02, "the rig's root-to-hips bone: {} m", radii_of(&rig)[hips]);

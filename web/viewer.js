@@ -102,12 +102,12 @@ function placeSegment(mesh, a, b, radius) {
   mesh.scale.set(radius, len, radius);
 }
 
-/** Lays a body capsule from joint a to joint b. A leaf's far cap ends at its joint (a head's top, a
- *  fingertip) instead of bulging past it; the other caps are centred on the joints, so that the
- *  capsules of neighbouring bones overlap there like a limb's joint. */
+/** Lays a body capsule from joint a to joint b. At an end of the body (a head's top, a fingertip)
+ *  the far cap ends at the joint instead of bulging past it; the other caps are centred on the
+ *  joints, so that the capsules of neighbouring bones overlap there like a limb's joint. */
 function placeCapsule(seg, a, b) {
   let end = b;
-  if (seg.leaf) {
+  if (seg.end) {
     tmpA.subVectors(b, a);
     const len = tmpA.length();
     end = len > seg.radius ? b.clone().addScaledVector(tmpA, -seg.radius / len) : a;
@@ -149,11 +149,10 @@ function buildScene(scene) {
   // by its mesh instead: the bones that leave the mesh's joint belong to that segment.
   const bodyMat = new THREE.MeshStandardMaterial({ color: BODY_COLOR, roughness: 0.75, metalness: 0 });
   const meshJoints = new Set((scene.meshes ?? []).map((m) => m.joint));
-  const hasChild = new Set(scene.joints.map((j) => j.parent).filter((p) => p !== null && p !== undefined));
-  const segments = scene.joints.map((j, i) => {
+  const segments = scene.joints.map((j) => {
     const r = j.radius_m ?? 0;
     if (j.parent === null || j.parent === undefined || !(r > 0) || meshJoints.has(j.parent)) return null;
-    const seg = { radius: r, leaf: !hasChild.has(i),
+    const seg = { radius: r, end: !!j.end,
       cylinder: new THREE.Mesh(bodyCylinder, bodyMat), capA: new THREE.Mesh(bodySphere, bodyMat),
       capB: new THREE.Mesh(bodySphere, bodyMat) };
     seg.capA.scale.setScalar(r);

@@ -15,11 +15,16 @@
 //!   ([`RADIUS_PER_LIMB_LENGTH`]), so radii scale with the skeleton and any unit works.
 //!
 //! Two parts of a body break those rules, and are found by geometry, not by name: the head, a short
-//! leaf bone on a wide skull (the highest leaf of the standing pose gets at least
+//! end bone on a wide skull (the highest end of the standing pose gets at least
 //! [`HEAD_RADIUS_PER_HEIGHT`] of the height), and the "root at the floor" of game rigs, a positioning
-//! node whose bone up to the hips is no body part (drawn at the thinnest radius). Every radius is
-//! finally kept between [`MIN_RADIUS_PER_HEIGHT`] (fingers and toes stay visible) and
-//! [`MAX_RADIUS_PER_HEIGHT`] of the skeleton's height.
+//! node whose bone up to the hips is no body part (drawn at the thinnest radius). An *end* is a joint
+//! with no bone of nonzero length below it: imported rigs often close each chain with an end site at
+//! the joint itself.
+//!
+//! Every radius is finally kept between [`MIN_RADIUS_PER_HEIGHT`] (fingers and toes stay visible)
+//! and [`MAX_RADIUS_PER_HEIGHT`] of the skeleton's height. These rules look at the skeleton's neutral
+//! pose ([`Posture::neutral`]): the standing pose, in which [`Skeleton::up`] is defined (an imported
+//! rig's zero pose may point its limbs anywhere).
 
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
@@ -41,22 +46,31 @@ pub const HEAD_RADIUS_PER_HEIGHT: f64 = 1.0 / 18.0;
 /// node on the floor, not a body part.
 const GROUND_ROOT_PER_HEIGHT: f64 = 0.05;
 
-/// The skeleton's size in its neutral pose: the longest side of the box around its joints (the
-/// stature when standing, the arm span in a T-pose; either sizes the body alike). Zero for a
-/// skeleton whose joints all coincide.
+/// The skeleton's size: the extent of its neutral pose along its up axis (its stature), or the
+/// longest side of the box around its joints for a skeleton that is flat along that axis. Zero for
+/// a skeleton whose joints all coincide.
 pub fn skeleton_size_m(skeleton: &Skeleton) -> f64 {
-    let positions = neutral_positions(skeleton);
+    size_of(skeleton, &neutral_positions(skeleton))
+}
+
+fn size_of(skeleton: &Skeleton, positions: &[glam::DVec3]) -> f64 {
+    let up = skeleton.up.vector();
     let mut lo = glam::DVec3::splat(f64::INFINITY);
     let mut hi = glam::DVec3::splat(f64::NEG_INFINITY);
-    for p in &positions {
+    let (mut lo_up, mut hi_up) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in positions {
         lo = lo.min(*p);
         hi = hi.max(*p);
+        lo_up = lo_up.min(p.dot(up));
+        hi_up = hi_up.max(p.dot(up));
     }
-    let extent = hi - lo;
-    if extent.is_finite() {
-        extent.max_element()
-    } else {
+    let (extent, stature) = (hi - lo, hi_up - lo_up);
+    if !extent.is_finite() || !stature.is_finite() {
         0.0
+    } else if stature > 0.0 {
+        stature
+    } else {
+        extent.max_element()
     }
 }
 
@@ -70,17 +84,10 @@ fn neutral_positions(skeleton: &Skeleton) -> Vec<glam::DVec3> {
 /// (0 for the root, which has no bone). See the module docs for the rules.
 pub fn segment_radii_m(skeleton: &Skeleton) -> Vec<f64> {
     let n = skeleton.joint_count();
-    let bone_m: Vec<f64> = (0..n)
-        .map(|j| if skeleton.joint(j).parent.is_some() { skeleton.joint(j).offset_m.length() } else { 0.0 })
-        .collect();
-    // Longest chain of bones below each joint; parents come before children, so a reverse pass sees
-    // every child before its parent.
-    let mut reach_m = vec![0.0f64; n];
-    for j in (0..n).rev() {
-        reach_m[j] = skeleton.children(j).iter().map(|&c| bone_m[c] + reach_m[c]).fold(0.0, f64::max);
-    }
+    let bone_m = bone_lengths_m(skeleton);
+    let reach_m = reach_m(skeleton, &bone_m);
     let positions = neutral_positions(skeleton);
-    let height_m = skeleton_size_m(skeleton);
+    let height_m = size_of(skeleton, &positions);
     let (min_m, max_m) = if height_m > 0.0 {
         (MIN_RADIUS_PER_HEIGHT * height_m, MAX_RADIUS_PER_HEIGHT * height_m)
     } else {
@@ -108,12 +115,36 @@ pub fn segment_radii_m(skeleton: &Skeleton) -> Vec<f64> {
         }
     }
     let head = (0..n)
-        .filter(|&j| j != root && skeleton.children(j).is_empty() && bone_m[j] > 0.0)
+        .filter(|&j| j != root && reach_m[j] == 0.0 && bone_m[j] > 0.0)
         .max_by(|&a, &b| height_of(a).total_cmp(&height_of(b)));
     if let Some(h) = head {
         radii[h] = radii[h].max(HEAD_RADIUS_PER_HEIGHT * height_m).min(max_m);
     }
     radii
+}
+
+/// The length of the bone from each joint's parent to the joint (0 for the root).
+fn bone_lengths_m(skeleton: &Skeleton) -> Vec<f64> {
+    (0..skeleton.joint_count())
+        .map(|j| if skeleton.joint(j).parent.is_some() { skeleton.joint(j).offset_m.length() } else { 0.0 })
+        .collect()
+}
+
+/// The longest chain of bones below each joint. Parents come before children in a skeleton, so a
+/// reverse pass sees every child before its parent.
+fn reach_m(skeleton: &Skeleton, bone_m: &[f64]) -> Vec<f64> {
+    let mut reach_m = vec![0.0f64; bone_m.len()];
+    for j in (0..bone_m.len()).rev() {
+        reach_m[j] = skeleton.children(j).iter().map(|&c| bone_m[c] + reach_m[c]).fold(0.0, f64::max);
+    }
+    reach_m
+}
+
+/// Whether each joint is an end of the body: no bone of nonzero length below it. The page ends such
+/// a bone's capsule at the joint (a fingertip, the top of the head) instead of letting its cap bulge
+/// past it.
+pub fn body_ends(skeleton: &Skeleton) -> Vec<bool> {
+    reach_m(skeleton, &bone_lengths_m(skeleton)).iter().map(|&r| r == 0.0).collect()
 }
 
 #[cfg(test)]
@@ -131,6 +162,8 @@ mod tests {
             JointSpec::child("chest", "hips", v(0.0, 0.0, 0.5)),
             JointSpec::child("neck", "chest", v(0.0, 0.0, 0.1)),
             JointSpec::child("head_top", "neck", v(0.0, 0.0, 0.2)),
+            // An end site at the joint itself, as imported rigs have: the head still ends there.
+            JointSpec::child("head_top_end", "head_top", DVec3::ZERO),
             JointSpec::child("l_shoulder", "chest", v(-0.2, 0.0, 0.0)),
             JointSpec::child("l_elbow", "l_shoulder", v(0.0, 0.0, -0.3)),
             JointSpec::child("l_wrist", "l_elbow", v(0.0, 0.0, -0.27)),
@@ -173,10 +206,14 @@ mod tests {
         assert!((0.025..0.045).contains(&forearm), "forearm {forearm} m");
         assert!((0.1..=0.15).contains(&chest), "chest {chest} m");
         assert!((finger - MIN_RADIUS_PER_HEIGHT * height).abs() < 1e-12, "finger {finger} m: the thinnest");
-        // The head is the highest leaf: wider than its short bone alone would make it.
+        // The head is the highest end: wider than its short bone alone would make it.
         let head = radius(&sk, &r, "head_top");
         assert!((head - HEAD_RADIUS_PER_HEIGHT * height).abs() < 1e-12, "head {head} m");
         assert_eq!(r[sk.root()], 0.0, "the root has no bone");
+        let ends = body_ends(&sk);
+        let is_end = |name: &str| ends[sk.joint_index(name).expect("joint")];
+        assert!(is_end("head_top") && is_end("head_top_end") && is_end("l_finger_b") && is_end("r_wrist"));
+        assert!(!is_end("neck") && !is_end("l_wrist") && !is_end("hips"));
     }
 
     #[test]

@@ -40,6 +40,8 @@ pub struct JointInfo {
     /// Radius of the capsule the page draws from the parent to this joint, metres (0 for the root;
     /// see [`super::body`]).
     pub radius_m: f32,
+    /// No bone of nonzero length below this joint: the capsule ends at it ([`super::body::body_ends`]).
+    pub end: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -141,8 +143,13 @@ pub fn skeleton_scene(skeleton: &Skeleton, up: UpAxis, mode: &str, title: &str, 
         joints: skeleton
             .joints()
             .iter()
-            .zip(super::body::segment_radii_m(skeleton))
-            .map(|(j, radius_m)| JointInfo { name: j.name.clone(), parent: j.parent, radius_m: round4(radius_m) })
+            .zip(super::body::segment_radii_m(skeleton).into_iter().zip(super::body::body_ends(skeleton)))
+            .map(|(j, (radius_m, end))| JointInfo {
+                name: j.name.clone(),
+                parent: j.parent,
+                radius_m: round4(radius_m),
+                end,
+            })
             .collect(),
         sensors: Vec::new(),
         constraints: Vec::new(),
