@@ -1,7 +1,8 @@
-//! The viewer server end to end, in process: the page and three.js paths over HTTP, the scene and
-//! frames of a session on the bundled clarinet sample over a WebSocket, a stalled client that must
-//! not hold the session back, a finished run's frames, the reference video's byte ranges, and the
-//! OBJ props and meshes.
+//! The viewer server end to end, in process: the page and three.js paths over HTTP (the page built
+//! in, as a copied binary serves it), the scene and frames of a session on the bundled clarinet
+//! sample over a WebSocket, the body's capsule radii on the humanoid and imported rigs, a stalled
+//! client that must not hold the session back, a finished run's frames, the reference video's byte
+//! ranges, and the OBJ props and meshes.
 
 use primo::frame::SensorFrame;
 use primo::recordings;
@@ -76,7 +77,8 @@ fn connect(addr: SocketAddr) -> Ws {
     ws
 }
 
-/// The page and its libraries are served from web/; nothing outside three's build and examples is.
+/// The page (built in) and three.js (from web/node_modules) are served; nothing outside three's
+/// build and examples is.
 #[test]
 fn serves_the_page_and_only_the_page() {
     let server = ViewerServer::start_live(config(None), SceneAssets::default()).expect("server starts");
