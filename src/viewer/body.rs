@@ -31,8 +31,8 @@ use crate::posture::Posture;
 use crate::skeleton::Skeleton;
 
 /// Radius of a limb drawn on its own, per unit of its length. Chosen so that the default humanoid
-/// (de Leva's proportions) gets a thigh of about 0.075 m and a forearm of about 0.035 m, close to
-/// an adult's mean segment girths divided by 2π.
+/// (de Leva's proportions) gets a thigh of 0.086 m and a forearm of 0.036 m, near an adult man's
+/// thigh and forearm girths divided by 2π.
 pub const RADIUS_PER_LIMB_LENGTH: f64 = 0.11;
 /// The thinnest segment, per unit of the skeleton's height (about 9 mm for 1.75 m: a finger).
 pub const MIN_RADIUS_PER_HEIGHT: f64 = 0.005;
