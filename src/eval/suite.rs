@@ -113,6 +113,13 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
     let dirs = vec![project.join("scripts")];
     let mut rows = Vec::new();
     let scored = || RECIPES.iter().filter(|r| r.not_applicable.is_none());
+    let mut corpus = Vec::new();
+    for path in corpus_clips(data) {
+        let motion = crate::recordings::bvh::read_bvh(&path, CORPUS_UNITS_M)
+            .with_context(|| format!("reading the corpus clip {}", path.display()))?;
+        corpus.push((path, motion));
+    }
+    let priors = LosoPriors::new(&corpus);
     for clip in CLIPS {
         let path = data.join(clip.file);
         let motion = crate::recordings::bvh::read_bvh(&path, clip.units_m)
@@ -139,15 +146,26 @@ pub fn run_suite(project: &Path, data: &Path, frames: Option<usize>) -> anyhow::
                     });
                 }
             }
+            // A held-out clip of the corpus's rig is also solved with the corpus prior of the other
+            // subjects: the clip itself is not in the corpus, and neither is its performer.
+            let subject = crate::prior::build::clip_subject(&path);
+            let Some(prior) = subject.as_deref().and_then(|s| priors.without(s, &motion.skeleton)) else { continue };
+            let options =
+                EvalOptions { sensors: recipe.sensors.into(), frames, prior: Some(prior), ..EvalOptions::default() };
+            let r = evaluate(&motion, &project.join(recipe.file), &dirs, &options)
+                .with_context(|| format!("{} with the corpus prior on {}", recipe.file, clip.file))?;
+            let mut metrics = r.prioritized;
+            metrics.solver = PRIOR_SOLVER.into();
+            rows.push(SuiteRow {
+                recipe: recipe.file.trim_start_matches("scripts/").into(),
+                clip: clip.file.trim_start_matches("bvh/").into(),
+                scale: 1.0,
+                metrics,
+                subject: None,
+                humanoid: false,
+            });
         }
     }
-    let mut corpus = Vec::new();
-    for path in corpus_clips(data) {
-        let motion = crate::recordings::bvh::read_bvh(&path, CORPUS_UNITS_M)
-            .with_context(|| format!("reading the corpus clip {}", path.display()))?;
-        corpus.push((path, motion));
-    }
-    let priors = LosoPriors::new(&corpus);
     for (path, motion) in &corpus {
         let clip = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let subject = crate::prior::build::clip_subject(path);
@@ -376,7 +394,9 @@ pub fn markdown(rows: &[SuiteRow], frames: Option<usize>, seconds: f64) -> Strin
          clip's own skeleton (scale 1.00) or on the same skeleton 5 % smaller (scale 0.95: an avatar that \
          was not calibrated to the performer, the everyday case of consumer tracking), and is compared \
          joint by joint with the truth. `prioritized` is primo's strict-priority solver; `baseline` puts \
-         the same constraints on one level with weights (classical damped least squares).\n"
+         the same constraints on one level with weights (classical damped least squares). `prior (LOSO)` on a \
+         clip of the corpus's rig is the prioritized solver with a k-NN pose prior of the corpus clips of \
+         the other performers (the clip is not in the corpus, and its performer is left out).\n"
     );
     let _ = writeln!(s, "Clips:\n");
     for c in CLIPS {
