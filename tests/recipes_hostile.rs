@@ -23,12 +23,9 @@ use primo::tasks::{TaskKind, TaskSet};
 use primo::Posture;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
 const RHAI: Language = Language::Rhai;
 const LUA: Language = Language::Lua;
-/// The longest a hostile callback may take to be stopped.
-const BOUND: Duration = Duration::from_secs(2);
 
 // ----- helpers ---------------------------------------------------------------------------------
 
@@ -143,15 +140,14 @@ fn survive_at(lang: Language, snippet: &str, line: usize) -> RecipeError {
     let params = SolverParams { max_iterations: 100, ..SolverParams::default() };
     let mut error = None;
     for (i, f) in frames(4).iter().enumerate() {
-        let start = Instant::now();
+        // (stopped by the operation or instruction count, which is deterministic; how long that takes
+        // is the callbacks bench's business, not a test's)
         let result = recipe.on_frame(f, &mut tasks, &skel);
-        let elapsed = start.elapsed();
         tasks.advance_ramps(0.01);
         let report = solver.solve(&skel, &mut tasks, &mut posture, &params);
         assert!(posture.is_finite(), "{lang}: frame {i}: non-finite posture ({:?})", report.status);
         match (i, result) {
             (1, Err(e)) => {
-                assert!(elapsed < BOUND, "{lang}: stopping the hostile code took {elapsed:?}");
                 assert_eq!(e.file, path, "{lang}: {e}");
                 assert_eq!(e.line, Some(line), "{lang}: {e}");
                 // The failed frame changed nothing: the goal is still frame 0's, and it is solved.
@@ -175,9 +171,7 @@ fn contains(e: &RecipeError, needle: &str) {
 }
 
 fn load_err(lang: Language, source: &str) -> RecipeError {
-    let start = Instant::now();
     let r = Recipe::load_str(source, lang, &recipe_path(lang), &skeleton(), &[scripts_dir()]);
-    assert!(start.elapsed() < BOUND, "{lang}: loading took {:?}", start.elapsed());
     let e = r.expect_err("the recipe must not load");
     assert_eq!(e.file, recipe_path(lang), "{e}");
     e
@@ -484,9 +478,7 @@ fn import_cycles_are_errors() {
     std::fs::write(dir.join("lib/a.lua"), "require(\"lib/a\")\n").unwrap();
     let skel = skeleton();
     for (lang, src) in [(RHAI, "import \"lib/a\" as a;"), (LUA, "require(\"lib/a\")")] {
-        let start = Instant::now();
         let e = Recipe::load_str(src, lang, &dir.join(format!("r.{}", lang.extension())), &skel, &[]).unwrap_err();
-        assert!(start.elapsed() < BOUND);
         assert!(e.message.contains("cycle") || e.message.contains("itself"), "{lang}: {e}");
         assert!(e.line.is_some(), "{lang}: {e}");
     }

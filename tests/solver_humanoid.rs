@@ -111,7 +111,7 @@ fn fig1_balance_above_gaze_above_reach() {
     );
     let gaze_res = report.task(gaze).map(|t| t.residual).unwrap_or(1.0);
     assert!(gaze_res < 1e-3, "gaze residual {gaze_res} rad");
-    let reach_res = report.task(reach).map(|t| t.residual).unwrap_or(0.0);
+    let reach_res = report.task(reach).map(|t| t.residual).expect("the reach is reported");
     assert!(reach_res < start * 0.8, "the reach did not improve: {start} -> {reach_res}");
     assert!(reach_res > 0.05, "the reach is meant to be out of range, residual {reach_res}");
     // Settled: more frames with the same goals keep balance and gaze, never make the reach worse,
@@ -121,7 +121,7 @@ fn fig1_balance_above_gaze_above_reach() {
     let mut last_change = f64::INFINITY;
     for _ in 0..6 {
         let r = solver.solve(&s, &mut tasks, &mut more, &params);
-        let now = r.task(reach).map(|t| t.residual).unwrap_or(0.0);
+        let now = r.task(reach).map(|t| t.residual).expect("the reach is reported");
         // (It may give back a little when a higher level improves: that is the priority order.)
         assert!(now <= last + 1e-2, "the reach got worse: {last} -> {now}");
         assert!(r.task(gaze).map(|t| t.residual).unwrap_or(1.0) < 1e-3);
