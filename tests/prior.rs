@@ -141,6 +141,8 @@ fn project() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The trackers' tolerance in vr_three_point.rhai.
+const TRACKER_TOLERANCE_M: f64 = 0.002;
 const VR_SENSORS: &str = "head=skullbase,lhand=l_wrist,rhand=r_wrist";
 
 /// The shipped VR recipe, on an exercise whose phase the prior never saw: the legs, which no tracker
@@ -264,18 +266,14 @@ fn the_shipped_humanoid_prior_fits_the_humanoid_and_keeps_the_levels() {
     let without = eval::evaluate(&truth, &recipe, &dirs, &base).expect("eval").prioritized;
     let options = EvalOptions { prior: Some(Arc::new(data)), ..base };
     let with = eval::evaluate(&truth, &recipe, &dirs, &options).expect("eval").prioritized;
-    // Not met yet, and bounded here so that it cannot get worse unnoticed: on this motion, unlike any
-    // the prior learned, 2 of the 180 frames leave a hand up to about 19 cm off its tracker (the
-    // prior's attraction drives joints into their limits, and the clamping loop then takes those
-    // degrees of freedom from the hands' level as well). The head's level keeps within 0.5 mm of
-    // its tolerance.
+    // On this motion, unlike any the prior learned, every frame keeps both trackers' levels within
+    // their tolerance, as without the prior (the body root's goals take short steps, so the sensors'
+    // levels are not left catching up with long null-space moves at the iteration cap).
     for level in [1, 2] {
         let w = with.levels.iter().find(|l| l.priority == level).expect("level");
         let o = without.levels.iter().find(|l| l.priority == level).expect("level");
         eprintln!("level {level}: with the prior {w:?}; without {o:?}");
-        assert!(w.residual_mean <= o.residual_mean + 0.002, "level {level}: {w:?} vs {o:?}");
-        assert!(w.within_tolerance >= o.within_tolerance - 0.02, "level {level}: {w:?} vs {o:?}");
+        assert!(w.within_tolerance >= o.within_tolerance, "level {level}: {w:?} vs {o:?}");
+        assert!(w.residual_max <= o.residual_max.max(TRACKER_TOLERANCE_M) + 1e-6, "level {level}: {w:?} vs {o:?}");
     }
-    let head = with.levels.iter().find(|l| l.priority == 1).expect("level 1");
-    assert!(head.residual_max <= 0.0025, "{head:?}");
 }

@@ -63,6 +63,15 @@ pub const RELEASE_SHARE: f64 = 0.35;
 pub const PRIOR_GAIN: f64 = 0.2;
 /// Largest change of a joint (radians, or metres) the prior's attraction asks for in one frame.
 pub const MAX_PULL_PER_FRAME: f64 = 0.15;
+/// Longest step (metres, radians) the body root's position and orientation goals ask for in one
+/// iteration. The root is moved in the null space of every sensor, so the arms and spine bend to keep
+/// the sensed effectors still; a long root step moves the sensors' own levels by its second-order
+/// effect, and on a frame where the predicted root is far off (decimetres) the iterations then go to
+/// bringing those levels back. At the tasks' default (0.1 m) the head tracker of vr_three_point was
+/// within its 2 mm on 89 % of the frames of cmu_01_08 (climbing, subject 01 left out of the prior) and
+/// the hands on 81 %; at these values on all of them, with the same MPJPE (docs/prior.md).
+const ROOT_POSITION_STEP_M: f64 = 0.02;
+const ROOT_ORIENTATION_STEP_RAD: f64 = 0.05;
 /// Tolerance of the prior's constraints (radians, metres): the prediction is not more precise than
 /// this, so converging further would only spend iterations.
 pub const POSE_TOLERANCE: f64 = 0.02;
@@ -355,14 +364,16 @@ impl PriorRuntime {
                         .with_name("prior:root_position")
                         .with_priority(pose_level)
                         .with_weight(request.weight)
-                        .with_tolerance(POSE_TOLERANCE),
+                        .with_tolerance(POSE_TOLERANCE)
+                        .with_max_step(ROOT_POSITION_STEP_M),
                 );
                 let b = tasks.insert(
                     Task::new(TaskKind::Orientation { effector: root, goal })
                         .with_name("prior:root_orientation")
                         .with_priority(pose_level)
                         .with_weight(request.weight)
-                        .with_tolerance(POSE_TOLERANCE),
+                        .with_tolerance(POSE_TOLERANCE)
+                        .with_max_step(ROOT_ORIENTATION_STEP_RAD),
                 );
                 self.root_tasks = Some((a, b));
             }
