@@ -17,7 +17,7 @@ use primo::frame::SensorFrame;
 use primo::kinematics::{forward_kinematics, FkBuffer};
 use primo::recordings::Sample;
 use primo::script::{Language, Recipe, RecipeError};
-use primo::skeleton::{Dof, JointSpec, Skeleton};
+use primo::skeleton::Skeleton;
 use primo::solver::{Solver, SolverParams};
 use primo::tasks::{TaskKind, TaskSet};
 use primo::Posture;
@@ -29,20 +29,12 @@ const LUA: Language = Language::Lua;
 
 // ----- helpers ---------------------------------------------------------------------------------
 
+#[path = "common/arm.rs"]
+mod arm;
+
 /// A free-floating trunk with a left arm (H-Anim names).
 fn skeleton() -> Skeleton {
-    let rot3 = || vec![Dof::rot_x(None), Dof::rot_y(None), Dof::rot_z(None)];
-    Skeleton::new(vec![
-        JointSpec::root("humanoid_root").with_dofs(Dof::free_root()).with_mass(30.0, DVec3::ZERO),
-        JointSpec::child("l_shoulder", "humanoid_root", DVec3::new(-0.2, 0.0, 0.5))
-            .with_dofs(rot3())
-            .with_mass(2.0, DVec3::new(0.0, 0.0, -0.15)),
-        JointSpec::child("l_elbow", "l_shoulder", DVec3::new(0.0, 0.0, -0.3))
-            .with_dofs(vec![Dof::rot_x(None)])
-            .with_mass(1.5, DVec3::new(0.0, 0.0, -0.12)),
-        JointSpec::child("l_wrist", "l_elbow", DVec3::new(0.0, 0.0, -0.25)).with_dofs(vec![Dof::rot_x(None)]),
-    ])
-    .unwrap()
+    arm::trunk_and_left_arm()
 }
 
 fn recipe_path(lang: Language) -> PathBuf {
