@@ -355,3 +355,44 @@ fn primo_bench_repeat_times_the_same_solves() {
     }
     assert!(thrice["us_per_iteration_median"].as_f64().is_some_and(|us| us > 0.0));
 }
+
+/// Offline, a frame whose highest level is still outside its tolerance at the iteration cap, while
+/// the solve is still making progress, goes on until that level is met (up to the first frame's
+/// cap); online the cap holds. A hand goal that jumps 0.6 m between two frames needs more than the
+/// 4 iterations allowed here (the task's error step is at most 0.1 m per iteration).
+#[test]
+fn offline_frames_converge_their_highest_level_past_the_cap() {
+    use primo::script::Language;
+    let skeleton = humanoid();
+    let source = r#"
+        position("r_wrist", #{ name: "hand", goal: sensor("HAND"), priority: 1, tolerance: 0.001 });
+        posture("neutral", 0.05);
+    "#;
+    let names: std::sync::Arc<[String]> = vec!["HAND".to_string()].into();
+    let frame = |index: u64, hand_m: glam::DVec3| SensorFrame {
+        index,
+        time_s: index as f64 * 0.01,
+        names: names.clone(),
+        samples: vec![primo::frame::Sample::at(hand_m)],
+    };
+    let near = glam::DVec3::new(0.25, -0.25, 1.0);
+    let far = glam::DVec3::new(0.25, -0.45, 1.55);
+    for (mode, extends) in
+        [(Mode::Offline { iterations: 4 }, true), (Mode::Online { iterations: 4, budget_us: None }, false)]
+    {
+        let recipe = Recipe::load_str(source, Language::Rhai, Path::new("jump.rhai"), &skeleton, &[])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut s = Session::new(skeleton.clone(), recipe, SessionOptions { mode, ..SessionOptions::default() })
+            .expect("session");
+        s.process(&frame(0, near)).expect("frame 0");
+        let report = s.process(&frame(1, far)).expect("frame 1").clone();
+        let hand = report.tasks[0].clone();
+        if extends {
+            assert!(report.iterations > 4, "{mode:?}: {} iterations", report.iterations);
+            assert!(hand.within_tolerance, "{mode:?}: hand {} m off after {} iterations", hand.residual, report.iterations);
+        } else {
+            assert_eq!(report.iterations, 4, "{mode:?}");
+            assert!(!hand.within_tolerance, "{mode:?}: the jump was met within the cap, the test proves nothing");
+        }
+    }
+}

@@ -337,6 +337,13 @@ impl Session {
             params.budget_us = None;
         }
         self.solver.solve_into(&self.skeleton, &mut self.tasks, &mut self.posture, &params, &mut self.report);
+        converge_highest_level(
+            &mut self.solver,
+            (&self.skeleton, &mut self.tasks, &mut self.posture),
+            &self.options,
+            &params,
+            &mut self.report,
+        );
         let t3 = Instant::now();
         self.summary.add(&self.report);
         let generation = self.recipe.generation();
@@ -424,6 +431,37 @@ impl Session {
         }
         Ok(())
     }
+}
+
+/// Offline, a frame whose highest level is still outside its tolerance when the iteration cap
+/// stops a solve that was still making progress goes on from where it stopped, up to the first
+/// frame's cap: an offline run is meant to converge, and a fast movement (a dancer's spin, a kick)
+/// can need more than the iterations that suffice on every other frame. A goal the highest level
+/// cannot reach ends the solve as stable, not capped, so it costs nothing more; the lower levels
+/// keep the usual cap (their goals are often out of reach by design).
+fn converge_highest_level(
+    solver: &mut Solver,
+    (skeleton, tasks, posture): (&Skeleton, &mut TaskSet, &mut Posture),
+    options: &SessionOptions,
+    params: &SolverParams,
+    report: &mut SolveReport,
+) {
+    if !matches!(options.mode, Mode::Offline { .. })
+        || report.status != crate::solver::SolveStatus::Capped
+        || params.max_iterations >= options.first_frame_iterations
+    {
+        return;
+    }
+    let Some(top) = report.tasks.iter().filter(|t| t.active).map(|t| t.priority).min() else { return };
+    if report.tasks.iter().all(|t| !t.active || t.priority != top || t.within_tolerance) {
+        return;
+    }
+    let (done, time_us, passes) = (report.iterations, report.time_us, report.clamp_passes);
+    let more = SolverParams { max_iterations: options.first_frame_iterations - done, ..params.clone() };
+    solver.solve_into(skeleton, tasks, posture, &more, report);
+    report.iterations += done;
+    report.time_us += time_us;
+    report.clamp_passes += passes;
 }
 
 /// The prior's constraints for this frame, from the goals the recipe just set (a function of the
