@@ -100,10 +100,19 @@ fn phrase(t: f64) -> f64 {
     0.55 * (tau * t / 8.0).sin() + 0.3 * (tau * t / 4.3 + 1.0).sin() + 0.15 * (tau * t / 11.0 + 2.0).sin()
 }
 
-fn joint(skeleton: &Skeleton, name: &str) -> Result<usize, String> {
+/// Why [`generate_clarinet`] cannot play on a skeleton.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum SampleError {
+    /// The performance is written for the default humanoid's H-Anim names; this one is missing.
+    #[error("skeleton '{skeleton}' has no joint '{joint}' (the sample needs the default humanoid's names)")]
+    MissingJoint { skeleton: String, joint: String },
+}
+
+fn joint(skeleton: &Skeleton, name: &str) -> Result<usize, SampleError> {
     skeleton
         .joint_index(name)
-        .ok_or_else(|| format!("the skeleton has no joint '{name}' (the sample needs the default humanoid's names)"))
+        .ok_or_else(|| SampleError::MissingJoint { skeleton: skeleton.name.clone(), joint: name.to_string() })
 }
 
 /// The playing posture the body is attracted to: knees and elbows flexed, arms away from the torso.
@@ -133,7 +142,12 @@ pub fn playing_reference(skeleton: &Skeleton) -> Vec<f64> {
 }
 
 /// Generates `seconds` of the clarinet performance at `rate_hz`.
-pub fn generate_clarinet(skeleton: &Skeleton, seconds: f64, rate_hz: f64, seed: u64) -> Result<ClarinetSample, String> {
+pub fn generate_clarinet(
+    skeleton: &Skeleton,
+    seconds: f64,
+    rate_hz: f64,
+    seed: u64,
+) -> Result<ClarinetSample, SampleError> {
     let frames = (seconds * rate_hz).round() as usize;
     let head = joint(skeleton, "skullbase")?;
     let l_wrist = joint(skeleton, "l_wrist")?;
@@ -152,7 +166,7 @@ pub fn generate_clarinet(skeleton: &Skeleton, seconds: f64, rate_hz: f64, seed: 
     let support: Vec<usize> = ["l_heel", "r_heel", "l_toe_tip", "r_toe_tip"]
         .iter()
         .map(|n| joint(skeleton, n))
-        .collect::<Result<_, String>>()?;
+        .collect::<Result<_, SampleError>>()?;
     tasks.insert(
         Task::new(TaskKind::CenterOfMass(crate::tasks::ComTarget::Support { joints: support, margin_m: 0.03 }))
             .with_priority(1),
@@ -193,7 +207,7 @@ pub fn generate_clarinet(skeleton: &Skeleton, seconds: f64, rate_hz: f64, seed: 
     let body: Vec<(usize, DVec3)> = MARKER_OFFSETS
         .iter()
         .map(|(_, j, o)| Ok((joint(skeleton, j)?, DVec3::from_array(*o))))
-        .collect::<Result<_, String>>()?;
+        .collect::<Result<_, SampleError>>()?;
     let mouth = DVec3::from_array(MOUTHPIECE_IN_HEAD_M);
 
     // One second of warm-up before the recording starts, so the body has settled from the rest pose

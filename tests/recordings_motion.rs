@@ -597,7 +597,7 @@ fn alias_file_loads_and_applies() {
     let pairs = load_alias_file(&path).unwrap();
     assert_eq!(pairs.len(), 2);
     std::fs::write(&path, "l_wrist CC_Base_L_Hand\n").unwrap();
-    let e = load_alias_file(&path).unwrap_err();
+    let e = load_alias_file(&path).unwrap_err().to_string();
     assert!(e.contains("line 1") && e.contains("aliases.txt"), "{e}");
     std::fs::remove_file(&path).ok();
     assert!(load_alias_file(&path).is_err());

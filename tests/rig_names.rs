@@ -228,10 +228,14 @@ fn user_maps_go_first_and_name_what_is_wrong() {
     std::fs::write(&file, "{ \"Chset\": \"vl5\" }").expect("write");
     let pairs = aliases::load_alias_file(&file).expect("parses");
     let err = aliases::map_names(&mut rig(&names, true), &pairs, "map.ron").expect_err("no such joint");
+    assert!(matches!(&err, aliases::AliasError::UnknownJoint { joint, .. } if joint == "Chset"), "{err:?}");
+    let err = err.to_string();
     assert!(err.contains("map.ron") && err.contains("Chset"), "{err}");
     std::fs::write(&file, "{ \"Chest\": 3 }").expect("write");
     let err = aliases::load_alias_file(&file).expect_err("not a name");
-    assert!(err.contains("map.ron") && err.contains("1:"), "{err}");
+    assert!(matches!(err, aliases::AliasError::Syntax { line: 1, .. }), "{err:?}");
+    let err = err.to_string();
+    assert!(err.contains("map.ron") && err.contains("line 1"), "{err}");
 
     // a skeleton file's table, from joint name to H-Anim name
     let text = primo::skeleton::file::skeleton_to_ron(&rig(&names, true));
@@ -246,7 +250,7 @@ fn user_maps_go_first_and_name_what_is_wrong() {
     assert_eq!(skeleton.joint_index("vc7"), skeleton.joint_index("Neck"));
     let err =
         primo::skeleton::file::parse_skeleton_ron(&with_table("{ \"Nekc\": \"vc7\" }")).expect_err("no such joint");
-    assert!(err.contains("Nekc"), "{err}");
+    assert!(err.to_string().contains("Nekc"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

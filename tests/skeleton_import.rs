@@ -191,7 +191,11 @@ fn neutral_and_locks_survive_a_ron_round_trip() {
     // A neutral with the wrong count is refused, naming the joint.
     let bad = "Skeleton(joints: [(name: \"p\", dofs: [Rx(), Ry()], neutral: [1.0])])";
     let e = file::parse_skeleton_ron(bad).map(|_| ()).unwrap_err();
-    assert!(e.contains("'p'") && e.contains("neutral"), "{e}");
+    assert!(
+        matches!(&e, file::SkeletonFileError::Invalid { joint: Some(j), message, .. } if j == "p" && message.contains("neutral")),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("'p'"), "{e}");
 }
 
 /// Runs `recipe` (from scripts/) on virtual sensors of `clip` for `frames` frames; returns the

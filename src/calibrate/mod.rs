@@ -368,7 +368,7 @@ pub fn calibrate(
                     .map(|s| (s.clone(), current.iter().map(|m| m.offset_m * s[m.joint]).collect()))
             };
             if let Some((s, offsets)) = fitted {
-                skel = scale::scale_skeleton(&skel, &s, None).map_err(anyhow::Error::msg)?;
+                skel = scale::scale_skeleton(&skel, &s, None)?;
                 for (m, o) in current.iter_mut().zip(offsets) {
                     m.offset_m = o;
                 }
@@ -405,8 +405,7 @@ pub fn calibrate(
     }
     let (rms_after_m, skel, current, postures, total_scale) = best;
     let skel = match options.subject_mass_kg {
-        Some(_) => scale::scale_skeleton(&skel, &vec![1.0; skel.joint_count()], options.subject_mass_kg)
-            .map_err(anyhow::Error::msg)?,
+        Some(_) => scale::scale_skeleton(&skel, &vec![1.0; skel.joint_count()], options.subject_mass_kg)?,
         None => skel,
     };
     let segments = scale::scaled_segments(&skel, &current);

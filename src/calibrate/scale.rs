@@ -19,7 +19,7 @@
 
 use super::Marker;
 use crate::kinematics::FkBuffer;
-use crate::skeleton::{JointSpec, Skeleton};
+use crate::skeleton::{JointSpec, Skeleton, SkeletonError};
 use crate::solver::linalg::{cholesky, cholesky_solve};
 use glam::DVec3;
 
@@ -159,7 +159,11 @@ impl NormalEquations {
 /// `j`'s centre of mass by `scale[j]`, its mass by `scale[j]^3` (a segment scaled in every direction;
 /// OpenSim's Scale tool without `preserve_mass_distribution` scales masses by the product of the
 /// three axis factors). With `subject_mass_kg` the masses are then renormalised to that total.
-pub fn scale_skeleton(skeleton: &Skeleton, scale: &[f64], subject_mass_kg: Option<f64>) -> Result<Skeleton, String> {
+pub fn scale_skeleton(
+    skeleton: &Skeleton,
+    scale: &[f64],
+    subject_mass_kg: Option<f64>,
+) -> Result<Skeleton, ScaleError> {
     let joints = skeleton.joints();
     let mut specs: Vec<JointSpec> = joints
         .iter()
@@ -182,7 +186,7 @@ pub fn scale_skeleton(skeleton: &Skeleton, scale: &[f64], subject_mass_kg: Optio
     if let Some(total) = subject_mass_kg {
         let sum: f64 = specs.iter().map(|s| s.mass_kg).sum();
         if !(total.is_finite() && total > 0.0) {
-            return Err(format!("subject mass {total} kg must be a positive number"));
+            return Err(ScaleError::SubjectMass { mass_kg: total });
         }
         if sum > 0.0 {
             for s in &mut specs {
@@ -190,7 +194,25 @@ pub fn scale_skeleton(skeleton: &Skeleton, scale: &[f64], subject_mass_kg: Optio
             }
         }
     }
-    Skeleton::with_name(&skeleton.name, skeleton.up, specs).map_err(|e| e.to_string())
+    Skeleton::with_name(&skeleton.name, skeleton.up, specs)
+        .map_err(|source| ScaleError::Skeleton { name: skeleton.name.clone(), source })
+}
+
+/// Why [`scale_skeleton`] refused.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ScaleError {
+    /// The subject's mass is zero, negative or not a number.
+    #[error("subject mass {mass_kg} kg must be a positive number")]
+    SubjectMass { mass_kg: f64 },
+    /// The scaled joints no longer make a valid skeleton (a non-finite factor gives a non-finite
+    /// offset or mass); the skeleton's own check is the cause.
+    #[error("scaled skeleton '{name}'")]
+    Skeleton {
+        name: String,
+        #[source]
+        source: SkeletonError,
+    },
 }
 
 /// Segment factors and marker offsets fitted together (the same linear model as [`fit_scales`],

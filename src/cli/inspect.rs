@@ -44,7 +44,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
             print_names(clip.skeleton, args.aliases.as_deref())?;
         }
         "ron" => {
-            let s = crate::skeleton::file::load_skeleton_ron(path).map_err(anyhow::Error::msg)?;
+            let s = crate::skeleton::file::load_skeleton_ron(path)?;
             println!("{}: skeleton", path.display());
             print_skeleton(&s);
             print_names(s, args.aliases.as_deref())?;

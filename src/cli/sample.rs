@@ -25,7 +25,7 @@ pub struct SampleArgs {
 
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
     let skeleton = super::load_skeleton(None, None)?;
-    let sample = generate_clarinet(&skeleton, args.seconds, args.rate, args.seed).map_err(anyhow::Error::msg)?;
+    let sample = generate_clarinet(&skeleton, args.seconds, args.rate, args.seed)?;
     std::fs::create_dir_all(&args.out)?;
     let c3d = args.out.join("clarinet_synthetic.c3d");
     crate::recordings::c3d::write_c3d(&c3d, &sample.recording)?;

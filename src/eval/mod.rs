@@ -192,7 +192,7 @@ pub fn evaluate(
         truth.skeleton.clone()
     } else {
         let scales = vec![scale; truth.skeleton.joint_count()];
-        crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None).map_err(anyhow::Error::msg)?
+        crate::calibrate::scale::scale_skeleton(&truth.skeleton, &scales, None)?
     };
     let run = |mode: SolverMode, filter: Option<&FilterConfig>| -> anyhow::Result<(Metrics, FilterConfig)> {
         let (postures, levels, fps, errors, used, prior_us) =

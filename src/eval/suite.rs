@@ -207,7 +207,7 @@ fn humanoid_rows(
     rows: &mut Vec<SuiteRow>,
 ) -> anyhow::Result<()> {
     let dirs = vec![project.join("scripts")];
-    let mut humanoid = crate::rig::limits::default_humanoid().map_err(anyhow::Error::msg)?;
+    let mut humanoid = crate::rig::limits::default_humanoid()?;
     crate::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
     let paths: Vec<PathBuf> = corpus.iter().map(|(p, _)| p.clone()).collect();
     let options = crate::prior::build::BuildOptions {

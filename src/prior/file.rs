@@ -173,7 +173,7 @@ impl PriorData {
     /// The skeleton the postures are on.
     pub fn skeleton(&self) -> Result<Skeleton, String> {
         let s = crate::skeleton::file::parse_skeleton_ron(&self.header.skeleton_ron)
-            .map_err(|e| format!("the prior's skeleton: {e}"))?;
+            .map_err(|e| format!("the prior's skeleton: {:#}", anyhow::Error::new(e)))?;
         self.header.skeleton.check(&s)?;
         Ok(s)
     }

@@ -39,10 +39,10 @@ pub fn load_skeleton_with_aliases(
 /// the built-in tables or the automatic mapping (`skeleton::aliases::map_names`); says what went where.
 pub fn map_names(skeleton: &mut Skeleton, aliases: Option<&Path>) -> anyhow::Result<aliases::NameMapping> {
     let (pairs, source) = match aliases {
-        Some(p) => (aliases::load_alias_file(p).map_err(anyhow::Error::msg)?, p.display().to_string()),
+        Some(p) => (aliases::load_alias_file(p)?, p.display().to_string()),
         None => (Vec::new(), String::new()),
     };
-    aliases::map_names(skeleton, &pairs, &source).map_err(anyhow::Error::msg)
+    Ok(aliases::map_names(skeleton, &pairs, &source)?)
 }
 
 /// A skeleton as its file describes it, before any name mapping.
@@ -51,7 +51,7 @@ fn read_skeleton(path: Option<&Path>, units_m: Option<f64>) -> anyhow::Result<Sk
     let path = path.unwrap_or(&default);
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let skeleton = match ext.as_str() {
-        "ron" => crate::skeleton::file::load_skeleton_ron(path).map_err(anyhow::Error::msg)?,
+        "ron" => crate::skeleton::file::load_skeleton_ron(path)?,
         "bvh" => {
             super::bvh::read_bvh(path, units_m.unwrap_or(1.0))
                 .with_context(|| format!("loading skeleton {}", path.display()))?

@@ -32,7 +32,8 @@
 use super::neutral::body_axes;
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
-use crate::skeleton::{file::parse_skeleton_ron, DofKind, LimitSource, Skeleton};
+use crate::skeleton::file::{parse_skeleton_ron, SkeletonFileError};
+use crate::skeleton::{DofKind, LimitSource, Skeleton};
 use glam::DVec3;
 
 /// The default humanoid, whose ranges are mapped.
@@ -62,8 +63,9 @@ const SPINE: &[&str] = &["vl5", "vt10", "vc7", "skullbase"];
 /// |cos| between two axes above which they are taken for the same axis (about 25 degrees).
 const SAME_AXIS_COS: f64 = 0.9;
 
-/// The default humanoid skeleton (the one shipped in `skeletons/humanoid.ron`).
-pub fn default_humanoid() -> Result<Skeleton, String> {
+/// The default humanoid skeleton (the one shipped in `skeletons/humanoid.ron`, built in). It cannot
+/// fail unless that file was broken at build time; the error is the parser's, unchanged.
+pub fn default_humanoid() -> Result<Skeleton, SkeletonFileError> {
     parse_skeleton_ron(HUMANOID_RON)
 }
 

@@ -18,7 +18,7 @@
 //! use primo::session::run_loop::{self, LoopOptions, NoObserver};
 //! use std::path::Path;
 //! # fn main() -> anyhow::Result<()> {
-//! let skeleton = primo::rig::limits::default_humanoid().map_err(anyhow::Error::msg)?;
+//! let skeleton = primo::rig::limits::default_humanoid()?;
 //! let source = r#"position("r_wrist", #{ goal: sensor("HAND"), priority: 1 });"#;
 //! let language = primo::script::Language::Rhai;
 //! let recipe = primo::script::Recipe::load_str(source, language, Path::new("demo.rhai"), &skeleton, &[])?;

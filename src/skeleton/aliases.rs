@@ -93,7 +93,59 @@
 //! ```
 
 use super::Skeleton;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// What went wrong reading an alias file or applying its pairs. As with
+/// [`super::file::SkeletonFileError`], the cause (I/O, RON) is the
+/// [`source`](std::error::Error::source) and the message holds only what this layer knows: the file,
+/// the line, the names. `path` is `None` for text that came from no file.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AliasError {
+    /// The file could not be read.
+    #[error("{}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A RON alias map that does not parse, or is not a map of names.
+    #[error("{}line {line}, column {column}", place(path))]
+    Syntax {
+        path: Option<PathBuf>,
+        line: usize,
+        column: usize,
+        #[source]
+        source: ron::error::Error,
+    },
+    /// A line of an `alias = joint` file that is not one (`line` counts from 1).
+    #[error("{}line {line}: {message}", place(path))]
+    Line { path: Option<PathBuf>, line: usize, message: String },
+    /// An entry of a RON alias map with an empty joint or alias name.
+    #[error("{}empty joint or alias name in '{joint}: {alias}'", place(path))]
+    EmptyName { path: Option<PathBuf>, joint: String, alias: String },
+    /// A user pair names a joint the skeleton lacks; `source_name` is where the pair came from.
+    #[error("{source_name}: no joint '{joint}' in skeleton '{skeleton}' (for '{alias}')")]
+    UnknownJoint { source_name: String, joint: String, alias: String, skeleton: String },
+}
+
+impl AliasError {
+    /// The same error, saying it was read from `file`.
+    fn in_file(mut self, file: &Path) -> Self {
+        match &mut self {
+            AliasError::Syntax { path, .. } | AliasError::Line { path, .. } | AliasError::EmptyName { path, .. } => {
+                *path = Some(file.to_path_buf())
+            }
+            AliasError::Read { .. } | AliasError::UnknownJoint { .. } => {}
+        }
+        self
+    }
+}
+
+/// `"PATH: "`, or nothing for text that came from no file.
+fn place(path: &Option<PathBuf>) -> String {
+    path.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default()
+}
 
 /// One built-in table: marker joints that must exist, and `(alias, candidate targets)` entries (the
 /// first candidate that exists is used).
@@ -437,7 +489,11 @@ pub struct NameMapping {
 /// Tables go first because each was checked joint by joint on its rig; the automatic mapping is for
 /// what nobody checked, and running it after a table could only add guesses beside checked names
 /// (the CC rig's zero-length tips, which its table leaves out on purpose).
-pub fn map_names(skeleton: &mut Skeleton, user: &[(String, String)], user_source: &str) -> Result<NameMapping, String> {
+pub fn map_names(
+    skeleton: &mut Skeleton,
+    user: &[(String, String)],
+    user_source: &str,
+) -> Result<NameMapping, AliasError> {
     let mut mapping = NameMapping::default();
     let mut known: Vec<(String, usize, NameSource)> = Vec::new();
     for name in HANIM_NAMES {
@@ -449,7 +505,12 @@ pub fn map_names(skeleton: &mut Skeleton, user: &[(String, String)], user_source
     let resolves = |s: &Skeleton, name: &str| s.joint_index(name).is_some();
     for (alias, joint) in user {
         let Some(j) = skeleton.joint_index(joint) else {
-            return Err(format!("{user_source}: no joint '{joint}' in skeleton '{}' (for '{alias}')", skeleton.name));
+            return Err(AliasError::UnknownJoint {
+                source_name: user_source.to_string(),
+                joint: joint.clone(),
+                alias: alias.clone(),
+                skeleton: skeleton.name.clone(),
+            });
         };
         match skeleton.joint_index(alias) {
             Some(other) if other != j => mapping.notes.push(format!(
@@ -519,13 +580,18 @@ impl OneOrMany {
 /// Parses a RON alias map, `{ "joint name": "h-anim name", "other joint": ["name", "name"], }`
 /// (joint name -> H-Anim name or names, as DESIGN.md's `--aliases` contract has it), into
 /// `(alias, joint)` pairs; the error gives the line and column.
-pub fn parse_aliases_ron(text: &str) -> Result<Vec<(String, String)>, String> {
-    let map: std::collections::BTreeMap<String, OneOrMany> = ron::from_str(text).map_err(|e| format!("{e}"))?;
+pub fn parse_aliases_ron(text: &str) -> Result<Vec<(String, String)>, AliasError> {
+    let map: std::collections::BTreeMap<String, OneOrMany> = ron::from_str(text).map_err(|e| AliasError::Syntax {
+        path: None,
+        line: e.span.start.line,
+        column: e.span.start.col,
+        source: e.code,
+    })?;
     let mut out = Vec::new();
     for (joint, names) in &map {
         for alias in names.names() {
             if alias.trim().is_empty() || joint.trim().is_empty() {
-                return Err(format!("empty joint or alias name in '{joint}: {alias}'"));
+                return Err(AliasError::EmptyName { path: None, joint: joint.clone(), alias: alias.clone() });
             }
             out.push((alias.trim().to_string(), joint.trim().to_string()));
         }
@@ -540,7 +606,7 @@ fn is_ron_map(text: &str) -> bool {
 }
 
 /// Parses alias text (`alias = joint` per line, `#` comments); the error names the line.
-pub fn parse_aliases(text: &str) -> Result<Vec<(String, String)>, String> {
+pub fn parse_aliases(text: &str) -> Result<Vec<(String, String)>, AliasError> {
     let mut out = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = match raw.find('#') {
@@ -552,11 +618,13 @@ pub fn parse_aliases(text: &str) -> Result<Vec<(String, String)>, String> {
             continue;
         }
         let Some((alias, joint)) = line.split_once('=') else {
-            return Err(format!("line {}: expected 'alias = joint', found '{line}'", i + 1));
+            let message = format!("expected 'alias = joint', found '{line}'");
+            return Err(AliasError::Line { path: None, line: i + 1, message });
         };
         let (alias, joint) = (alias.trim(), joint.trim());
         if alias.is_empty() || joint.is_empty() {
-            return Err(format!("line {}: empty alias or joint name in '{line}'", i + 1));
+            let message = format!("empty alias or joint name in '{line}'");
+            return Err(AliasError::Line { path: None, line: i + 1, message });
         }
         out.push((alias.to_string(), joint.to_string()));
     }
@@ -565,11 +633,11 @@ pub fn parse_aliases(text: &str) -> Result<Vec<(String, String)>, String> {
 
 /// Reads an alias file, RON map or `alias = joint` lines (see the module docs), as `(alias, joint)`
 /// pairs; the error names the file and line.
-pub fn load_alias_file(path: &Path) -> Result<Vec<(String, String)>, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+pub fn load_alias_file(path: &Path) -> Result<Vec<(String, String)>, AliasError> {
+    let bytes = std::fs::read(path).map_err(|source| AliasError::Read { path: path.to_path_buf(), source })?;
     let text = String::from_utf8_lossy(&bytes);
     let parsed = if is_ron_map(&text) { parse_aliases_ron(&text) } else { parse_aliases(&text) };
-    parsed.map_err(|e| format!("{}: {e}", path.display()))
+    parsed.map_err(|e| e.in_file(path))
 }
 
 #[cfg(test)]
@@ -608,8 +676,10 @@ mod tests {
 
     #[test]
     fn alias_file_errors_name_the_line() {
-        assert!(parse_aliases("# c\n\nl_wrist = a\nbroken line\n").unwrap_err().contains("line 4"));
-        assert!(parse_aliases("x = \n").unwrap_err().contains("line 1"));
+        let e = parse_aliases("# c\n\nl_wrist = a\nbroken line\n").unwrap_err();
+        assert!(matches!(e, AliasError::Line { line: 4, .. }), "{e:?}");
+        assert!(e.to_string().starts_with("line 4: "), "{e}");
+        assert!(matches!(parse_aliases("x = \n").unwrap_err(), AliasError::Line { line: 1, .. }));
         assert_eq!(parse_aliases("a=b # c").unwrap(), vec![("a".to_string(), "b".to_string())]);
     }
 }

@@ -42,10 +42,69 @@
 //! neither. [`skeleton_to_ron`] (behind `primo calibrate --out`) writes both, so an imported rig's derived
 //! neutral pose and locks survive a round trip through RON.
 
-use super::{Dof, JointSpec, NeutralOrigin, Skeleton, UpAxis};
+use super::{Dof, JointSpec, NeutralOrigin, Skeleton, SkeletonError, UpAxis};
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// What went wrong reading a skeleton file. The cause (the I/O error, RON's message, the skeleton's
+/// own check) is kept as the [`source`](std::error::Error::source) and is not repeated in the
+/// message: a caller that prints the chain (the command line does) says each part once, and one that
+/// matches on the variant gets the file, line and joint as fields. `path` is `None` for text that came
+/// from no file ([`parse_skeleton_ron`]); [`load_skeleton_ron`] fills it in.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SkeletonFileError {
+    /// The file could not be read.
+    #[error("{}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The text is not RON, or not the shape of a skeleton file (unknown field, wrong type).
+    #[error("{}line {line}, column {column}", place(path))]
+    Syntax {
+        path: Option<PathBuf>,
+        line: usize,
+        column: usize,
+        #[source]
+        source: ron::error::Error,
+    },
+    /// A value the format cannot mean (a limit with one bound, a zero axis, an alias for no joint).
+    #[error("{}{}{message}", place(path), joint.as_ref().map(|j| format!("joint '{j}': ")).unwrap_or_default())]
+    Invalid { path: Option<PathBuf>, joint: Option<String>, message: String },
+    /// The joints do not make a skeleton (duplicate names, a missing parent, a bad neutral pose).
+    #[error("{}skeleton '{name}'", place(path))]
+    Skeleton {
+        path: Option<PathBuf>,
+        name: String,
+        #[source]
+        source: SkeletonError,
+    },
+}
+
+impl SkeletonFileError {
+    /// The same error, saying it was read from `file`.
+    fn in_file(mut self, file: &Path) -> Self {
+        match &mut self {
+            SkeletonFileError::Read { .. } => {}
+            SkeletonFileError::Syntax { path, .. }
+            | SkeletonFileError::Invalid { path, .. }
+            | SkeletonFileError::Skeleton { path, .. } => *path = Some(file.to_path_buf()),
+        }
+        self
+    }
+
+    fn invalid(joint: &str, message: impl Into<String>) -> Self {
+        SkeletonFileError::Invalid { path: None, joint: Some(joint.to_string()), message: message.into() }
+    }
+}
+
+/// `"PATH: "`, or nothing for text that came from no file.
+fn place(path: &Option<PathBuf>) -> String {
+    path.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default()
+}
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -130,22 +189,22 @@ fn v3(t: (f64, f64, f64)) -> DVec3 {
 }
 
 impl SkeletonFile {
-    pub fn into_skeleton(self) -> Result<Skeleton, String> {
+    /// Builds the skeleton the file describes (limits from degrees to radians, the alias table and
+    /// the neutral pose applied); the error names the joint.
+    pub fn into_skeleton(self) -> Result<Skeleton, SkeletonFileError> {
         let mut table_aliases = self.aliases;
         let mut specs = Vec::with_capacity(self.joints.len());
         // (joint name, neutral values in file units, locked), applied once the skeleton is built.
         let mut extras: Vec<(String, Vec<f64>, bool)> = Vec::new();
         for j in self.joints {
             if !j.neutral.is_empty() && j.neutral.len() != j.dofs.len() {
-                return Err(format!(
-                    "joint '{}': neutral has {} values for {} degrees of freedom",
-                    j.name,
-                    j.neutral.len(),
-                    j.dofs.len()
+                return Err(SkeletonFileError::invalid(
+                    &j.name,
+                    format!("neutral has {} values for {} degrees of freedom", j.neutral.len(), j.dofs.len()),
                 ));
             }
             if j.locked && j.dofs.is_empty() {
-                return Err(format!("joint '{}': locked, but it has no degree of freedom", j.name));
+                return Err(SkeletonFileError::invalid(&j.name, "locked, but it has no degree of freedom"));
             }
             extras.push((j.name.clone(), j.neutral.clone(), j.locked));
             let mut dofs = Vec::with_capacity(j.dofs.len());
@@ -160,9 +219,9 @@ impl SkeletonFile {
                     DofFile::R(l) => (true, l.axis.map(v3), l),
                     DofFile::T(l) => (false, l.axis.map(v3), l),
                 };
-                let axis = axis.ok_or_else(|| format!("joint '{}': R and T need an axis", j.name))?;
+                let axis = axis.ok_or_else(|| SkeletonFileError::invalid(&j.name, "R and T need an axis"))?;
                 if axis.length() < 1e-12 || !axis.is_finite() {
-                    return Err(format!("joint '{}': degree of freedom axis is zero or not finite", j.name));
+                    return Err(SkeletonFileError::invalid(&j.name, "degree of freedom axis is zero or not finite"));
                 }
                 let scale = if rot { std::f64::consts::PI / 180.0 } else { 1.0 };
                 let limits = match (lim.min, lim.max) {
@@ -172,7 +231,7 @@ impl SkeletonFile {
                 let limits = limits.filter(|(a, b)| a.is_finite() || b.is_finite());
                 let limits = match limits {
                     Some((a, b)) if !(a.is_finite() && b.is_finite()) => {
-                        return Err(format!("joint '{}': give both min and max of a limit", j.name));
+                        return Err(SkeletonFileError::invalid(&j.name, "give both min and max of a limit"));
                     }
                     other => other,
                 };
@@ -198,9 +257,14 @@ impl SkeletonFile {
             });
         }
         if let Some(missing) = table_aliases.keys().next() {
-            return Err(format!("aliases: no joint '{missing}'"));
+            return Err(SkeletonFileError::Invalid {
+                path: None,
+                joint: None,
+                message: format!("aliases: no joint '{missing}'"),
+            });
         }
-        let mut skeleton = Skeleton::with_name(&self.name, self.up, specs).map_err(|e| e.to_string())?;
+        let built = |source| SkeletonFileError::Skeleton { path: None, name: self.name.clone(), source };
+        let mut skeleton = Skeleton::with_name(&self.name, self.up, specs).map_err(built)?;
         let mut neutral = vec![0.0; skeleton.dof_count()];
         let mut given = false;
         for (name, values, locked) in extras {
@@ -216,7 +280,7 @@ impl SkeletonFile {
             }
         }
         if given {
-            skeleton.set_neutral(&neutral, NeutralOrigin::File).map_err(|e| e.to_string())?;
+            skeleton.set_neutral(&neutral, NeutralOrigin::File).map_err(built)?;
         }
         Ok(skeleton)
     }
@@ -283,12 +347,17 @@ impl SkeletonFile {
     }
 }
 
-/// Parses a skeleton from RON text; the error says the line and column.
-pub fn parse_skeleton_ron(text: &str) -> Result<Skeleton, String> {
+/// Parses a skeleton from RON text; a syntax error says the line and column.
+pub fn parse_skeleton_ron(text: &str) -> Result<Skeleton, SkeletonFileError> {
     let options = ron::Options::default().with_default_extension(
         ron::extensions::Extensions::IMPLICIT_SOME | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
     );
-    let file: SkeletonFile = options.from_str(text).map_err(|e| format!("{e}"))?;
+    let file: SkeletonFile = options.from_str(text).map_err(|e| SkeletonFileError::Syntax {
+        path: None,
+        line: e.span.start.line,
+        column: e.span.start.col,
+        source: e.code,
+    })?;
     file.into_skeleton()
 }
 
@@ -303,7 +372,59 @@ pub fn skeleton_to_ron(skeleton: &Skeleton) -> String {
 }
 
 /// Reads a `.ron` skeleton file; errors name the file.
-pub fn load_skeleton_ron(path: &Path) -> Result<Skeleton, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    parse_skeleton_ron(&text).map_err(|e| format!("{}: {e}", path.display()))
+pub fn load_skeleton_ron(path: &Path) -> Result<Skeleton, SkeletonFileError> {
+    let text =
+        std::fs::read_to_string(path).map_err(|source| SkeletonFileError::Read { path: path.to_path_buf(), source })?;
+    parse_skeleton_ron(&text).map_err(|e| e.in_file(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    /// The error and its causes joined by ": ", as the command line prints them.
+    fn chain(e: SkeletonFileError) -> String {
+        format!("{:#}", anyhow::Error::new(e))
+    }
+
+    #[test]
+    fn a_missing_file_keeps_the_io_error() {
+        let path = std::env::temp_dir().join(format!("primo-no-such-skeleton-{}.ron", std::process::id()));
+        let e = load_skeleton_ron(&path).expect_err("the file does not exist");
+        assert!(matches!(&e, SkeletonFileError::Read { path: p, .. } if *p == path), "{e:?}");
+        let io = e.source().and_then(|s| s.downcast_ref::<std::io::Error>()).expect("an io::Error cause");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+        let text = chain(e);
+        assert_eq!(text.matches(&*path.to_string_lossy()).count(), 1, "{text}");
+        assert!(text.len() > path.to_string_lossy().len() + 2, "the cause is printed too: {text}");
+    }
+
+    #[test]
+    fn a_syntax_error_gives_line_and_column_once() {
+        let path = std::env::temp_dir().join(format!("primo-bad-skeleton-{}.ron", std::process::id()));
+        std::fs::write(&path, "Skeleton(\n  joints: [\n    (name: \"p\", mass: \"heavy\"),\n  ],\n)\n").expect("write");
+        let e = load_skeleton_ron(&path).expect_err("mass is not a number");
+        let _ = std::fs::remove_file(&path);
+        let SkeletonFileError::Syntax { path: Some(p), line, column, .. } = &e else { panic!("{e:?}") };
+        assert_eq!((p, *line), (&path, 3), "{e:?}");
+        let column = *column;
+        assert!(column > 1, "{e:?}");
+        assert!(e.source().is_some_and(|s| s.is::<ron::error::Error>()), "{e:?}");
+        let text = chain(e);
+        assert!(text.contains(&format!(": line 3, column {column}: ")), "{text}");
+        assert!(!text.contains(&format!("3:{column}")), "RON's own position is not repeated: {text}");
+    }
+
+    #[test]
+    fn a_bad_tree_keeps_the_skeleton_error() {
+        let text = "Skeleton(name: \"twice\", joints: [(name: \"p\"), (name: \"P\", parent: \"p\")])";
+        let e = parse_skeleton_ron(text).expect_err("a duplicate name");
+        assert!(
+            matches!(&e, SkeletonFileError::Skeleton { path: None, name, source: SkeletonError::DuplicateName(j) }
+                if name == "twice" && j.eq_ignore_ascii_case("p")),
+            "{e:?}"
+        );
+        assert!(chain(e).starts_with("skeleton 'twice': joint "));
+    }
 }
