@@ -6,9 +6,9 @@ use glam::{DQuat, DVec3};
 use primo::devices::emulate::{EmulateConfig, Emulator, Protocol};
 use primo::devices::fob::{self, FobConfig, FobDecoder, FobEncoder, FobRecord};
 use primo::devices::lines::{self, LinesDecoder, MAX_LINE};
-use primo::devices::osc::OscDevice;
+use primo::devices::osc::{AddressError, OscDevice};
 use primo::devices::replay::ReplayDevice;
-use primo::devices::{open, Calibration, Device, DeviceOptions, StreamDecoder};
+use primo::devices::{open, AxesError, Calibration, Device, DeviceError, DeviceOptions, StreamDecoder};
 use primo::frame::SensorFrame;
 use primo::recordings::{Recording, Sample};
 use primo::sinks::osc::{OscOut, OscOutConfig};
@@ -320,7 +320,10 @@ fn fob_encoder_clips_positions_beyond_full_scale() {
     let (f, _) = dec.next_frame().unwrap();
     let p = f.samples[0].position;
     assert!((p.x - 36.0 * 0.0254 * 8191.0 / 8192.0).abs() < 1e-9 && (p.z + 36.0 * 0.0254).abs() < 1e-9);
-    assert!(FobConfig { birds: 2, group: false, ..Default::default() }.validate().is_err());
+    assert_eq!(
+        FobConfig { birds: 2, group: false, ..Default::default() }.validate(),
+        Err(fob::FobConfigError::GroupModeNeeded { birds: 2 })
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -799,9 +802,12 @@ fn calibration_applies_units_axes_translation_and_offsets() {
     assert!((frame.samples[0].position - DVec3::new(0.0, 0.1, 1.0)).length() < 1e-12, "{:?}", frame.samples[0]);
     assert!((frame.samples[1].position - DVec3::new(0.0, 0.0, 1.05)).length() < 1e-12);
 
-    assert!(Calibration::axes("x,y,-z").unwrap_err().contains("mirror"));
-    assert!(Calibration::axes("x,x,z").is_err());
-    assert!(Calibration::axes("x,y").is_err());
+    let e = Calibration::axes("x,y,-z").unwrap_err();
+    assert_eq!(e, AxesError::Mirror { spec: "x,y,-z".into() });
+    assert!(e.to_string().contains("mirror"), "{e}");
+    assert_eq!(Calibration::axes("x,x,z"), Err(AxesError::Repeated { spec: "x,x,z".into() }));
+    assert_eq!(Calibration::axes("x,y"), Err(AxesError::Count { spec: "x,y".into() }));
+    assert_eq!(Calibration::axes("x,w,z"), Err(AxesError::Axis { spec: "x,w,z".into(), part: "w".into() }));
     assert!(Calibration::default().is_identity());
 }
 
@@ -825,7 +831,8 @@ fn open_applies_calibration_from_the_uri() {
 #[test]
 fn uri_errors_name_the_uri_and_the_problem() {
     let opts = DeviceOptions::default();
-    let err = |uri: &str| open(uri, &opts).err().map(|e| e.to_string()).unwrap_or_default();
+    // The error and its causes, joined as the command line prints them.
+    let err = |uri: &str| open(uri, &opts).err().map(|e| format!("{:#}", anyhow::Error::new(e))).unwrap_or_default();
     let e = err("bogus:thing");
     assert!(e.contains("bogus:thing") && e.contains("unknown device scheme"), "{e}");
     let e = err("serial:/dev/primo-no-such-port?protocol=fob");
@@ -846,6 +853,19 @@ fn uri_errors_name_the_uri_and_the_problem() {
     assert!(e.contains("spin=lots"), "{e}");
     let e = err("no-scheme");
     assert!(e.contains("no scheme"), "{e}");
+    let e = err("replay:x.trc?axes=x,y,-z");
+    assert!(e.starts_with("replay:x.trc?axes=x,y,-z: axes 'x,y,-z': ") && e.contains("mirror"), "{e}");
+
+    // A typed cause is kept behind the URI.
+    let e = open("serial:/dev/null?protocol=fob&birds=3&group=0", &opts).err().expect("needs group mode");
+    let DeviceError::Fob { uri, source } = &e else { panic!("{e:?}") };
+    assert_eq!(
+        (uri.as_str(), source),
+        ("serial:/dev/null?protocol=fob&birds=3&group=0", &fob::FobConfigError::GroupModeNeeded { birds: 3 })
+    );
+    let e = open("osc://127.0.0.1", &opts).err().expect("no port");
+    let DeviceError::Address { source: AddressError::Invalid { address, source }, .. } = &e else { panic!("{e:?}") };
+    assert_eq!((address.as_str(), source.kind()), ("127.0.0.1", std::io::ErrorKind::InvalidInput));
 }
 
 #[test]

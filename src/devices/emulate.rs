@@ -247,7 +247,8 @@ impl Plan {
         let to_trim = to.trim();
         let lower = to_trim.to_ascii_lowercase();
         if lower.starts_with("osc:") {
-            let addr = parse_socket_addr(to_trim).map_err(|m| DeviceError::uri(to, m))?;
+            let addr =
+                parse_socket_addr(to_trim).map_err(|source| DeviceError::Address { uri: to.to_string(), source })?;
             let bind: SocketAddr = if addr.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { ([0u16; 8], 0).into() };
             let socket =
                 UdpSocket::bind(bind).map_err(|e| DeviceError::open(to, format!("cannot open a UDP socket: {e}")))?;
@@ -274,7 +275,8 @@ impl Plan {
                 (Encoding::Lines, p)
             }
             Protocol::Fob => {
-                let fob = fob_config(recording, config, &mut warnings).map_err(|m| DeviceError::uri(to, m))?;
+                let fob = fob_config(recording, config, &mut warnings)
+                    .map_err(|source| DeviceError::Fob { uri: to.to_string(), source })?;
                 let mut p = format!(
                     "protocol=fob&record={}&birds={}&scale={}",
                     fob.record.name(),
@@ -284,7 +286,7 @@ impl Plan {
                 if let Some(n) = fob.names.as_deref().and_then(uri_names) {
                     p.push_str(&format!("&names={n}"));
                 }
-                let enc = FobEncoder::new(fob).map_err(|m| DeviceError::uri(to, m))?;
+                let enc = FobEncoder::new(fob).map_err(|source| DeviceError::Fob { uri: to.to_string(), source })?;
                 (Encoding::Fob(enc), p)
             }
         };
@@ -502,7 +504,11 @@ impl Plan {
 
 /// The FoB settings for a recording: one bird per sensor, addresses from 1, group mode for more
 /// than one.
-fn fob_config(recording: &Recording, config: &EmulateConfig, warnings: &mut Vec<String>) -> Result<FobConfig, String> {
+fn fob_config(
+    recording: &Recording,
+    config: &EmulateConfig,
+    warnings: &mut Vec<String>,
+) -> Result<FobConfig, super::fob::FobConfigError> {
     let has_orientation =
         (0..recording.frame_count()).any(|f| recording.frame(f).iter().any(|s| s.valid && s.orientation.is_some()));
     let record =

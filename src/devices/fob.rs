@@ -176,28 +176,43 @@ impl Default for FobConfig {
     }
 }
 
+/// A [`FobConfig`] the Flock of Birds cannot run: what [`FobConfig::validate`] refuses.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FobConfigError {
+    #[error("birds must be at least 1")]
+    NoBird,
+    /// The FoB addresses several birds on one line only in group mode (each record then carries its
+    /// bird's address).
+    #[error("more than one bird on one line needs group mode (group=1)")]
+    GroupModeNeeded { birds: usize },
+    #[error("addresses {first}..{last} do not fit in 1..{MAX_ADDRESS}")]
+    Addresses { first: usize, last: usize },
+    #[error("full scale {full_scale_in} in is not a positive length")]
+    FullScale { full_scale_in: f64 },
+    #[error("{names} names for {birds} birds")]
+    NameCount { names: usize, birds: usize },
+}
+
 impl FobConfig {
-    /// Checks the settings; the message says what is wrong.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks the settings; the error says what is wrong.
+    pub fn validate(&self) -> Result<(), FobConfigError> {
         if self.birds == 0 {
-            return Err("birds must be at least 1".into());
+            return Err(FobConfigError::NoBird);
         }
         if self.birds > 1 && !self.group {
-            return Err("more than one bird on one line needs group mode (group=1)".into());
+            return Err(FobConfigError::GroupModeNeeded { birds: self.birds });
         }
-        if self.first_address == 0 || self.first_address as usize + self.birds - 1 > MAX_ADDRESS as usize {
-            return Err(format!(
-                "addresses {}..{} do not fit in 1..{MAX_ADDRESS}",
-                self.first_address,
-                self.first_address as usize + self.birds - 1
-            ));
+        let last = self.first_address as usize + self.birds - 1;
+        if self.first_address == 0 || last > MAX_ADDRESS as usize {
+            return Err(FobConfigError::Addresses { first: self.first_address as usize, last });
         }
         if !(self.full_scale_in.is_finite() && self.full_scale_in > 0.0) {
-            return Err(format!("full scale {} in is not a positive length", self.full_scale_in));
+            return Err(FobConfigError::FullScale { full_scale_in: self.full_scale_in });
         }
         if let Some(names) = &self.names {
             if names.len() != self.birds {
-                return Err(format!("{} names for {} birds", names.len(), self.birds));
+                return Err(FobConfigError::NameCount { names: names.len(), birds: self.birds });
             }
         }
         Ok(())
@@ -263,7 +278,7 @@ pub struct FobEncoder {
 }
 
 impl FobEncoder {
-    pub fn new(config: FobConfig) -> Result<Self, String> {
+    pub fn new(config: FobConfig) -> Result<Self, FobConfigError> {
         config.validate()?;
         Ok(FobEncoder { config })
     }
@@ -350,7 +365,7 @@ pub struct FobDecoder {
 impl FobDecoder {
     /// A decoder for `config`; `gap` is the quiet time after which a partial group-mode frame is
     /// complete (the serial device derives it from the baud rate).
-    pub fn new(config: FobConfig, gap: Duration, start: Instant) -> Result<Self, String> {
+    pub fn new(config: FobConfig, gap: Duration, start: Instant) -> Result<Self, FobConfigError> {
         config.validate()?;
         let names: Arc<[String]> = config.sensor_names().into();
         let n = config.birds;

@@ -108,7 +108,10 @@ impl DeviceStats {
     }
 }
 
-/// Everything that can go wrong opening or polling a device. Messages always start with the URI.
+/// Everything that can go wrong opening or polling a device. Messages always start with the URI. The
+/// variants that wrap a typed cause (`Fob`, `Axes`, `Address`) print the URI only and leave the rest
+/// to the cause, so that a printed chain says it once; the older `Io` and `Recording` print their
+/// cause too, which a chain printer drops as a repeat.
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum DeviceError {
@@ -132,6 +135,27 @@ pub enum DeviceError {
         #[source]
         source: RecordingError,
     },
+    /// The FoB settings of the URI do not make a working Flock of Birds.
+    #[error("{uri}")]
+    Fob {
+        uri: String,
+        #[source]
+        source: fob::FobConfigError,
+    },
+    /// The URI's `axes=` mapping is not a rotation.
+    #[error("{uri}")]
+    Axes {
+        uri: String,
+        #[source]
+        source: AxesError,
+    },
+    /// The URI's socket address does not resolve.
+    #[error("{uri}")]
+    Address {
+        uri: String,
+        #[source]
+        source: osc::AddressError,
+    },
     /// A finite stream (a replay without loop) delivered its last frame. Not a failure: the session
     /// ends normally.
     #[error("{uri}: end of stream")]
@@ -149,6 +173,20 @@ impl DeviceError {
     pub fn is_end_of_stream(&self) -> bool {
         matches!(self, DeviceError::EndOfStream { .. })
     }
+}
+
+/// An axis mapping (`axes=a,b,c`, see [`Calibration::axes`]) that is not a rotation.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
+pub enum AxesError {
+    #[error("axes '{spec}': give three device axes, like x,-z,y")]
+    Count { spec: String },
+    #[error("axes '{spec}': '{part}' is not x, y or z (with an optional -)")]
+    Axis { spec: String, part: String },
+    #[error("axes '{spec}': this is a mirror, not a rotation (flip the sign of one axis)")]
+    Mirror { spec: String },
+    #[error("axes '{spec}': each device axis must appear once")]
+    Repeated { spec: String },
 }
 
 /// Options of [`open`] that are not part of the URI (the URI's own parameters win where both exist).
@@ -222,10 +260,10 @@ impl Calibration {
     /// axes `a`, `b` and `c`, each one of `x y z` with an optional `-`. `"x,-z,y"` turns a Y-up device
     /// into a Z-up world (world Y = device -Z, world Z = device Y). Mirrors (determinant -1) are
     /// rejected: they are not rotations, and a sign flip on one axis fixes them.
-    pub fn axes(spec: &str) -> Result<DQuat, String> {
+    pub fn axes(spec: &str) -> Result<DQuat, AxesError> {
         let parts: Vec<&str> = spec.split([',', ' ']).filter(|s| !s.is_empty()).collect();
         if parts.len() != 3 {
-            return Err(format!("axes '{spec}': give three device axes, like x,-z,y"));
+            return Err(AxesError::Count { spec: spec.to_string() });
         }
         let mut rows = [DVec3::ZERO; 3];
         for (row, part) in rows.iter_mut().zip(&parts) {
@@ -238,7 +276,7 @@ impl Calibration {
                     "x" => DVec3::X,
                     "y" => DVec3::Y,
                     "z" => DVec3::Z,
-                    _ => return Err(format!("axes '{spec}': '{part}' is not x, y or z (with an optional -)")),
+                    _ => return Err(AxesError::Axis { spec: spec.to_string(), part: part.to_string() }),
                 };
         }
         // Rows of world_from_device: world axis i reads device axis parts[i].
@@ -246,9 +284,9 @@ impl Calibration {
         let det = m.determinant();
         if (det - 1.0).abs() > 1e-9 {
             if (det + 1.0).abs() < 1e-9 {
-                return Err(format!("axes '{spec}': this is a mirror, not a rotation (flip the sign of one axis)"));
+                return Err(AxesError::Mirror { spec: spec.to_string() });
             }
-            return Err(format!("axes '{spec}': each device axis must appear once"));
+            return Err(AxesError::Repeated { spec: spec.to_string() });
         }
         Ok(DQuat::from_mat3(&m).normalize())
     }
@@ -344,7 +382,8 @@ pub fn open(uri: &str, options: &DeviceOptions) -> Result<Box<dyn Device>, Devic
             .ok_or_else(|| DeviceError::uri(uri, format!("units={units}: use m, cm, mm, in, ft or metres per unit")))?;
     }
     if let Some(axes) = parsed.take("axes") {
-        calibration.world_from_device = Calibration::axes(&axes).map_err(|m| DeviceError::uri(uri, m))?;
+        calibration.world_from_device =
+            Calibration::axes(&axes).map_err(|source| DeviceError::Axes { uri: uri.to_string(), source })?;
     }
     let device: Box<dyn Device> = match parsed.scheme.as_str() {
         "replay" => Box::new(replay::ReplayDevice::open_uri(&mut parsed, options)?),

@@ -42,14 +42,30 @@ const MAX_BUNDLE_DEPTH: usize = 4;
 /// "Immediately", the OSC time tag (0, 1).
 const IMMEDIATE: OscTime = OscTime { seconds: 0, fractional: 1 };
 
+/// An OSC address that names no socket address; `address` is the `ADDR:PORT` part as resolved.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AddressError {
+    /// Not `ADDR:PORT`, or a host name the resolver refused; the resolver's error is the cause.
+    #[error("'{address}' is not an address:port")]
+    Invalid {
+        address: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("'{address}' resolves to no address")]
+    Unresolved { address: String },
+}
+
 /// Resolves `ADDR:PORT`, `osc://ADDR:PORT` or `:PORT` (all interfaces).
-pub fn parse_socket_addr(text: &str) -> Result<SocketAddr, String> {
+pub fn parse_socket_addr(text: &str) -> Result<SocketAddr, AddressError> {
     let t = text.trim().trim_start_matches("osc:").trim_start_matches("//").trim_end_matches('/');
     let t = if t.starts_with(':') { format!("0.0.0.0{t}") } else { t.to_string() };
-    t.to_socket_addrs()
-        .map_err(|e| format!("'{t}' is not an address:port ({e})"))?
-        .next()
-        .ok_or_else(|| format!("'{t}' resolves to no address"))
+    let mut addrs = match t.to_socket_addrs() {
+        Ok(addrs) => addrs,
+        Err(source) => return Err(AddressError::Invalid { address: t, source }),
+    };
+    addrs.next().ok_or(AddressError::Unresolved { address: t })
 }
 
 /// Receives sensor samples as OSC messages. See the module documentation.
@@ -93,7 +109,7 @@ impl OscDevice {
     /// Parses `osc://ADDR:PORT?gap_ms=G&prefix=/primo&names=a,b`.
     pub fn open_uri(uri: &mut Uri) -> Result<Self, DeviceError> {
         let text = uri.text.clone();
-        let addr = parse_socket_addr(&uri.body).map_err(|m| DeviceError::uri(&text, m))?;
+        let addr = parse_socket_addr(&uri.body).map_err(|source| DeviceError::Address { uri: text.clone(), source })?;
         let gap = uri.take_parsed("gap_ms", "milliseconds", |v| v.parse::<f64>().ok().filter(|g| *g >= 0.0))?;
         let prefix = uri.take("prefix").unwrap_or_else(|| DEFAULT_PREFIX.into());
         if !prefix.starts_with('/') {

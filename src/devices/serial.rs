@@ -75,7 +75,10 @@ impl SerialDevice {
         let decoder: Box<dyn StreamDecoder> = match &config.protocol {
             SerialProtocol::Fob(fob) => {
                 let gap = config.gap_for(fob.record_len() * 2);
-                Box::new(FobDecoder::new(fob.clone(), gap, start).map_err(|m| DeviceError::uri(uri, m))?)
+                Box::new(
+                    FobDecoder::new(fob.clone(), gap, start)
+                        .map_err(|source| DeviceError::Fob { uri: uri.to_string(), source })?,
+                )
             }
             SerialProtocol::Lines { names } => {
                 let gap = config.gap_for(4 * 64);
@@ -140,7 +143,7 @@ impl SerialDevice {
                 if names.is_some() {
                     fob.names = names;
                 }
-                fob.validate().map_err(|m| DeviceError::uri(&text, m))?;
+                fob.validate().map_err(|source| DeviceError::Fob { uri: text.clone(), source })?;
                 SerialProtocol::Fob(fob)
             }
             other => return Err(DeviceError::uri(&text, format!("protocol={other}: use fob or lines"))),

@@ -86,7 +86,8 @@ pub struct NamedValue<'a> {
 impl OscOut {
     /// Sends to `target` (`ADDR:PORT` or `osc://ADDR:PORT`).
     pub fn new(target: &str, config: OscOutConfig) -> Result<Self, DeviceError> {
-        let addr = parse_socket_addr(target).map_err(|m| DeviceError::uri(target, m))?;
+        let addr =
+            parse_socket_addr(target).map_err(|source| DeviceError::Address { uri: target.to_string(), source })?;
         let bind: SocketAddr = if addr.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { "[::]:0".parse().unwrap_or(addr) };
         let socket =
             UdpSocket::bind(bind).map_err(|e| DeviceError::open(target, format!("cannot open a UDP socket: {e}")))?;
@@ -268,7 +269,8 @@ pub struct RecipeOscSender {
 impl RecipeOscSender {
     /// Sends to `target` (`ADDR:PORT` or `osc://ADDR:PORT`).
     pub fn new(target: &str) -> Result<Self, DeviceError> {
-        let addr = parse_socket_addr(target).map_err(|m| DeviceError::uri(target, m))?;
+        let addr =
+            parse_socket_addr(target).map_err(|source| DeviceError::Address { uri: target.to_string(), source })?;
         let bind: SocketAddr = if addr.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { "[::]:0".parse().unwrap_or(addr) };
         let socket =
             UdpSocket::bind(bind).map_err(|e| DeviceError::open(target, format!("cannot open a UDP socket: {e}")))?;
