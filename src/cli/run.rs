@@ -362,7 +362,7 @@ fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<
 
 /// `--filter KIND[:name=value,...]` as one rule for every sensor.
 pub fn filter_arg(text: Option<&str>) -> anyhow::Result<Option<crate::filter::FilterConfig>> {
-    text.map(|t| crate::filter::FilterSpec::parse(t).map(crate::filter::FilterConfig::all).map_err(anyhow::Error::msg))
+    text.map(|t| crate::filter::FilterSpec::parse(t).map(crate::filter::FilterConfig::all).map_err(anyhow::Error::from))
         .transpose()
 }
 

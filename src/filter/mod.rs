@@ -60,6 +60,39 @@ pub enum FilterSpec {
     },
 }
 
+/// A filter kind or parameter that [`FilterSpec::from_parts`] or [`FilterSpec::parse`] refuses.
+/// `kind` is the filter kind as written; `text` the whole `--filter` option.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FilterSpecError {
+    #[error("unknown filter kind '{kind}' (kinds: one_euro, lowpass, none)")]
+    UnknownKind { kind: String },
+    /// A cut-off (`unit` Hz) that is zero, negative or not a number.
+    #[error("{kind}: {name} must be a number > 0 ({unit}), got {value}")]
+    NotPositive { kind: String, name: String, unit: &'static str, value: f64 },
+    #[error("{kind}: beta must be a number >= 0, got {value}")]
+    NegativeBeta { kind: String, value: f64 },
+    /// `known` lists the kind's parameters.
+    #[error("{kind}: unknown parameter '{name}' (parameters: {known})")]
+    UnknownParameter { kind: String, name: String, known: &'static str },
+    #[error("--filter '{text}': '{item}' is not name=value")]
+    NotNameValue { text: String, item: String },
+    #[error("--filter '{text}': the value of {name} is not a number")]
+    NotANumber {
+        text: String,
+        name: String,
+        #[source]
+        source: std::num::ParseFloatError,
+    },
+    /// The option parsed, but [`FilterSpec::from_parts`] refused its kind or a value (the cause).
+    #[error("--filter '{text}'")]
+    InOption {
+        text: String,
+        #[source]
+        source: Box<FilterSpecError>,
+    },
+}
+
 /// Defaults of the One Euro filter (see `docs/filters.md` for the measurements behind them).
 pub const ONE_EURO_MIN_CUTOFF_HZ: f64 = 1.0;
 pub const ONE_EURO_BETA: f64 = 20.0;
@@ -83,19 +116,24 @@ impl FilterSpec {
     }
 
     /// The kind's defaults, then `params` (name, value) on top; errors name the bad parameter.
-    pub fn from_parts(kind: &str, params: &[(String, f64)]) -> Result<Self, String> {
+    pub fn from_parts(kind: &str, params: &[(String, f64)]) -> Result<Self, FilterSpecError> {
         let mut spec = match kind {
             "none" => FilterSpec::None,
             "one_euro" => FilterSpec::one_euro_default(),
             "lowpass" => FilterSpec::lowpass_default(),
-            other => return Err(format!("unknown filter kind '{other}' (kinds: one_euro, lowpass, none)")),
+            other => return Err(FilterSpecError::UnknownKind { kind: other.to_string() }),
         };
         for (name, value) in params {
-            let positive = |what: &str| {
+            let positive = |unit: &'static str| {
                 if value.is_finite() && *value > 0.0 {
                     Ok(*value)
                 } else {
-                    Err(format!("{kind}: {name} must be a number > 0 ({what}), got {value}"))
+                    Err(FilterSpecError::NotPositive {
+                        kind: kind.to_string(),
+                        name: name.clone(),
+                        unit,
+                        value: *value,
+                    })
                 }
             };
             match (&mut spec, name.as_str()) {
@@ -104,7 +142,7 @@ impl FilterSpec {
                 }
                 (FilterSpec::OneEuro { beta, .. }, "beta") => {
                     if !(value.is_finite() && *value >= 0.0) {
-                        return Err(format!("{kind}: beta must be a number >= 0, got {value}"));
+                        return Err(FilterSpecError::NegativeBeta { kind: kind.to_string(), value: *value });
                     }
                     *beta = *value;
                 }
@@ -116,7 +154,11 @@ impl FilterSpec {
                         "lowpass" => "cutoff",
                         _ => "none",
                     };
-                    return Err(format!("{kind}: unknown parameter '{name}' (parameters: {known})"));
+                    return Err(FilterSpecError::UnknownParameter {
+                        kind: kind.to_string(),
+                        name: name.clone(),
+                        known,
+                    });
                 }
             }
         }
@@ -125,19 +167,22 @@ impl FilterSpec {
 
     /// Parses the command line form: `none`, `lowpass`, `lowpass:cutoff=8`,
     /// `one_euro:mincutoff=1,beta=0.5,dcutoff=1`.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, FilterSpecError> {
         let (kind, rest) = text.split_once(':').unwrap_or((text, ""));
         let mut params = Vec::new();
         for item in rest.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            let (name, value) =
-                item.split_once('=').ok_or_else(|| format!("--filter '{text}': '{item}' is not name=value"))?;
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|_| format!("--filter '{text}': the value of {} is not a number", name.trim()))?;
+            let (name, value) = item
+                .split_once('=')
+                .ok_or_else(|| FilterSpecError::NotNameValue { text: text.to_string(), item: item.to_string() })?;
+            let v: f64 = value.trim().parse().map_err(|source| FilterSpecError::NotANumber {
+                text: text.to_string(),
+                name: name.trim().to_string(),
+                source,
+            })?;
             params.push((name.trim().to_string(), v));
         }
-        FilterSpec::from_parts(kind.trim(), &params).map_err(|e| format!("--filter '{text}': {e}"))
+        FilterSpec::from_parts(kind.trim(), &params)
+            .map_err(|e| FilterSpecError::InOption { text: text.to_string(), source: Box::new(e) })
     }
 
     pub fn is_none(&self) -> bool {
@@ -240,14 +285,26 @@ mod tests {
             FilterSpec::parse("one_euro:mincutoff=2,beta=0.5"),
             Ok(FilterSpec::OneEuro { min_cutoff_hz: 2.0, beta: 0.5, d_cutoff_hz: 1.0 })
         );
-        let e = FilterSpec::parse("one_euro:cutoff=2").unwrap_err();
-        assert!(e.contains("unknown parameter 'cutoff'"), "{e}");
-        let e = FilterSpec::parse("kalman").unwrap_err();
-        assert!(e.contains("unknown filter kind 'kalman'"), "{e}");
-        let e = FilterSpec::parse("lowpass:cutoff=-1").unwrap_err();
-        assert!(e.contains("cutoff must be a number > 0"), "{e}");
+        // A refusal of from_parts, behind the option that holds it.
+        let inner = |text: &str| match FilterSpec::parse(text) {
+            Err(FilterSpecError::InOption { text: t, source }) if t == text => *source,
+            other => panic!("{other:?}"),
+        };
+        let e = inner("one_euro:cutoff=2");
+        assert!(matches!(&e, FilterSpecError::UnknownParameter { name, .. } if name == "cutoff"), "{e:?}");
+        assert!(e.to_string().contains("unknown parameter 'cutoff'"), "{e}");
+        let e = inner("kalman");
+        assert!(e.to_string().contains("unknown filter kind 'kalman'"), "{e}");
+        let e = inner("lowpass:cutoff=-1");
+        assert!(matches!(&e, FilterSpecError::NotPositive { value, .. } if *value == -1.0), "{e:?}");
+        assert!(e.to_string().contains("cutoff must be a number > 0"), "{e}");
         let e = FilterSpec::parse("lowpass:cutoff").unwrap_err();
-        assert!(e.contains("not name=value"), "{e}");
+        assert!(e.to_string().contains("not name=value"), "{e}");
+        let e = FilterSpec::parse("lowpass:cutoff=fast").unwrap_err();
+        assert!(matches!(&e, FilterSpecError::NotANumber { name, .. } if name == "cutoff"), "{e:?}");
+        // Printed as a chain, the option is named once, then what is wrong with it.
+        let text = format!("{:#}", anyhow::Error::new(FilterSpec::parse("kalman").unwrap_err()));
+        assert_eq!(text, "--filter 'kalman': unknown filter kind 'kalman' (kinds: one_euro, lowpass, none)");
     }
 
     #[test]
