@@ -141,7 +141,8 @@ pub fn playing_reference(skeleton: &Skeleton) -> Vec<f64> {
     p.q
 }
 
-/// Generates `seconds` of the clarinet performance at `rate_hz`.
+/// Generates `seconds` of the clarinet performance at `rate_hz`. Fails, naming the joint, on a
+/// skeleton without the default humanoid's H-Anim names.
 pub fn generate_clarinet(
     skeleton: &Skeleton,
     seconds: f64,
@@ -296,5 +297,19 @@ fn set_goal(tasks: &mut TaskSet, h: TaskHandle, goal: Goal) {
             (TaskKind::Orientation { goal, .. }, Goal::Rot(q)) => *goal = q,
             _ => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skeleton::JointSpec;
+
+    #[test]
+    fn a_skeleton_without_the_humanoid_names_is_refused_by_name() {
+        let specs = vec![JointSpec::root("hips"), JointSpec::child("head", "hips", DVec3::Z)];
+        let skeleton = Skeleton::with_name("stub", Default::default(), specs).expect("two joints");
+        let e = generate_clarinet(&skeleton, 1.0, 10.0, 1).err().expect("no skullbase");
+        assert_eq!(e, SampleError::MissingJoint { skeleton: "stub".into(), joint: "skullbase".into() });
     }
 }

@@ -294,3 +294,29 @@ pub fn fit_shape(
     let offsets = (0..nm).map(|mi| DVec3::new(atb[o0 + 3 * mi], atb[o0 + 3 * mi + 1], atb[o0 + 3 * mi + 2])).collect();
     Some((scales, offsets))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    fn two_links() -> Skeleton {
+        Skeleton::new(vec![JointSpec::root("hips"), JointSpec::child("knee", "hips", DVec3::new(0.0, 0.0, -0.4))])
+            .expect("two joints")
+    }
+
+    #[test]
+    fn a_bad_subject_mass_is_refused_with_its_value() {
+        let e = scale_skeleton(&two_links(), &[1.0, 1.0], Some(-70.0)).expect_err("negative mass");
+        assert!(matches!(e, ScaleError::SubjectMass { mass_kg } if mass_kg == -70.0), "{e:?}");
+    }
+
+    #[test]
+    fn a_non_finite_factor_keeps_the_skeleton_check_as_cause() {
+        let e = scale_skeleton(&two_links(), &[f64::NAN, 1.0], None).expect_err("NaN factor");
+        let cause = e.source().and_then(|s| s.downcast_ref::<SkeletonError>()).expect("a SkeletonError cause");
+        assert!(matches!(cause, SkeletonError::Invalid { joint, .. } if joint == "hips"), "{cause:?}");
+        let scaled = scale_skeleton(&two_links(), &[2.0, 1.0], None).expect("finite factors");
+        assert!((scaled.joint(1).offset_m.z + 0.8).abs() < 1e-12, "the knee's offset doubles");
+    }
+}
