@@ -389,7 +389,11 @@ fn offline_frames_converge_their_highest_level_past_the_cap() {
         let hand = report.tasks[0].clone();
         if extends {
             assert!(report.iterations > 4, "{mode:?}: {} iterations", report.iterations);
-            assert!(hand.within_tolerance, "{mode:?}: hand {} m off after {} iterations", hand.residual, report.iterations);
+            assert!(
+                hand.within_tolerance,
+                "{mode:?}: hand {} m off after {} iterations",
+                hand.residual, report.iterations
+            );
         } else {
             assert_eq!(report.iterations, 4, "{mode:?}");
             assert!(!hand.within_tolerance, "{mode:?}: the jump was met within the cap, the test proves nothing");
