@@ -6,7 +6,7 @@
 //! The structural fuzz harness is `#[ignore]`d (it takes minutes); run it with
 //! `cargo test --release --test hostile_files -- --ignored fuzz --nocapture` (docs/formats.md).
 
-use primo::recordings::{asf, c3d, csv, trc, RecordingError};
+use primo::recordings::{asf, bvh, c3d, csv, trc, RecordingError};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -156,6 +156,15 @@ fn amc_bare_frames(frames: usize) -> String {
     t
 }
 
+/// A BVH whose root OFFSET (line 4) carries `values` numbers instead of three.
+fn bvh_long_offset(values: usize) -> String {
+    format!(
+        "HIERARCHY\nROOT r\n{{\nOFFSET{}\nCHANNELS 3 Zrotation Xrotation Yrotation\nEnd Site\n{{\nOFFSET 0 1 0\n}}\n}}\n\
+         MOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
+        " 0".repeat(values)
+    )
+}
+
 /// Writes `bytes` to a fresh temporary file named `name` (the reads below go through the file, so
 /// that the measured peak includes reading it).
 fn temp_file(name: &str, bytes: &[u8]) -> std::path::PathBuf {
@@ -264,6 +273,31 @@ fn amc_of_bare_frame_numbers_is_refused_within_the_bound() {
     assert_bounded("amc 400k bare frames", text.len(), peak);
     let e = result.expect_err("refused").to_string();
     assert!(e.contains("bare.amc: line") && e.contains("refusing"), "{e}");
+}
+
+/// A BVH hierarchy of one-byte words: the reader holds no per-word record for the whole file, so
+/// a 4 MB OFFSET line of 2.1 million values is refused within the bound, naming its line.
+#[test]
+fn bvh_hierarchy_of_short_words_is_refused_within_the_bound() {
+    let text = bvh_long_offset(2_100_000);
+    let path = temp_file("words.bvh", text.as_bytes());
+    let (result, peak) = peak_of(|| bvh::read_bvh(&path, 0.01));
+    assert_bounded("bvh OFFSET of 2.1 M values", text.len(), peak);
+    let e = result.expect_err("refused").to_string();
+    assert!(e.contains("words.bvh: line 4"), "{e}");
+}
+
+/// A BVH of a million JOINT blocks opened one in another: ten bytes each, hundreds once they are
+/// joints. The reader refuses the joint past its cap, within the bound, naming the line.
+#[test]
+fn bvh_of_a_million_nested_joints_is_refused_within_the_bound() {
+    let mut text = String::from("HIERARCHY\nROOT r\n{\n");
+    text.push_str(&"JOINT a {\n".repeat(1_000_000));
+    let path = temp_file("deep.bvh", text.as_bytes());
+    let (result, peak) = peak_of(|| bvh::read_bvh(&path, 0.01));
+    assert_bounded("bvh 1 M nested JOINT blocks", text.len(), peak);
+    let e = result.expect_err("refused").to_string();
+    assert!(e.contains("deep.bvh") && e.contains("line 65539: more than 65536 joints"), "{e}");
 }
 
 /// A coordinate no recording can hold is a missing sample with a warning, not a valid one.
@@ -505,8 +539,263 @@ fn mutate_csv(seed: &str, rng: &mut Rng) -> String {
     lines.join("\n")
 }
 
-/// The harness: structural mutations of valid C3D, TRC and CSV files, and crafted AMC, each read
-/// under `catch_unwind` with its peak memory measured. Deterministic (seed 2020); prints its count.
+/// A value a text field likes to be fooled with: a count, zero, negative, huge, non-finite, a word.
+fn text_number(rng: &mut Rng) -> String {
+    match rng.below(9) {
+        0 => "0".into(),
+        1 => format!("-{}", rng.count()),
+        2 => "99999999999999999999".into(),
+        3 => ["nan", "NaN", "inf", "-inf", "1e309"][rng.below(5)].into(),
+        4 => "x".into(),
+        5 => String::new(),
+        6 => format!("{}.5", rng.below(10)),
+        _ => rng.count().to_string(),
+    }
+}
+
+/// A BVH of `depth` JOINT blocks nested one in another (`closed`: with their closing braces), and
+/// `frames` rows of the width the hierarchy declares.
+fn bvh_nested(depth: usize, closed: bool, frames: usize) -> String {
+    let mut s = String::from(
+        "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n",
+    );
+    for k in 0..depth {
+        s.push_str(&format!("JOINT j{k}\n{{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n"));
+    }
+    s.push_str("End Site\n{\nOFFSET 0 1 0\n}\n");
+    if closed {
+        s.push_str(&"}\n".repeat(depth + 1));
+    }
+    s.push_str(&format!("MOTION\nFrames: {frames}\nFrame Time: 0.01\n"));
+    let row = vec!["0.5"; 6 + 3 * depth].join(" ");
+    for _ in 0..frames {
+        s.push_str(&row);
+        s.push('\n');
+    }
+    s
+}
+
+/// BVH: nesting depth, CHANNELS counts and names, OFFSET numbers, `Frames:` and `Frame Time:`,
+/// row lengths and values, thousands of rows, truncation at any line, lost braces.
+fn mutate_bvh(seed: &str, rng: &mut Rng) -> String {
+    let mut text = seed.to_string();
+    if rng.below(8) == 0 {
+        text = bvh_nested(1 << rng.below(13), rng.below(4) != 0, rng.below(4));
+    }
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let find = |lines: &[String], rng: &mut Rng, prefix: &str| -> Option<usize> {
+        let hits: Vec<usize> = (0..lines.len()).filter(|&k| lines[k].trim_start().starts_with(prefix)).collect();
+        (!hits.is_empty()).then(|| hits[rng.below(hits.len())])
+    };
+    let motion = lines.iter().position(|l| l.trim() == "MOTION").unwrap_or(lines.len());
+    for _ in 0..1 + rng.below(4) {
+        match rng.below(9) {
+            0 => {
+                if let Some(k) = find(&lines, rng, "CHANNELS") {
+                    let names: Vec<String> = lines[k].split_whitespace().skip(2).map(str::to_string).collect();
+                    let count = text_number(rng);
+                    let names = match rng.below(4) {
+                        0 => names,
+                        1 => names[..rng.below(names.len() + 1)].to_vec(),
+                        2 => {
+                            let pool = ["Xrotation", "Yposition", "Wrotation", "rotation", "Xrotation", "1"];
+                            let extra = (0..rng.below(9)).map(|_| pool[rng.below(pool.len())].to_string());
+                            names.into_iter().chain(extra).collect()
+                        }
+                        _ => vec!["Zrotation".to_string(); rng.below(5000)],
+                    };
+                    lines[k] = format!("CHANNELS {count} {}", names.join(" "));
+                }
+            }
+            1 => {
+                if let Some(k) = find(&lines, rng, "OFFSET") {
+                    let n = rng.below(6);
+                    let values: Vec<String> = (0..n).map(|_| text_number(rng)).collect();
+                    lines[k] = format!("OFFSET {}", values.join(" "));
+                }
+            }
+            2 => {
+                if let Some(k) = find(&lines, rng, "Frames:") {
+                    lines[k] = format!("Frames: {}", text_number(rng));
+                }
+            }
+            3 => {
+                if let Some(k) = find(&lines, rng, "Frame Time:") {
+                    let t = ["0", "-0.01", "nan", "inf", "1e-300", "x", ""][rng.below(7)];
+                    lines[k] = format!("Frame Time: {t}");
+                }
+            }
+            4 => {
+                // a row with too few or too many values, or a value that is not a finite number
+                let n = motion + 3 + rng.below(lines.len().saturating_sub(motion + 3).max(1));
+                if let Some(l) = lines.get_mut(n) {
+                    match rng.below(3) {
+                        0 => {
+                            let keep = rng.below(l.len() + 1);
+                            l.truncate(keep); // the seeds are ASCII
+                        }
+                        1 => l.push_str(&" 1".repeat(rng.below(20_000))),
+                        _ => *l = l.replacen(' ', " nan ", 1),
+                    }
+                }
+            }
+            5 => {
+                // thousands of rows: of the right width (copies of the last) or of one value
+                let row = if rng.below(2) == 0 { lines.last().cloned().unwrap_or_default() } else { "0".into() };
+                for _ in 0..rng.below(20_000) {
+                    lines.push(row.clone());
+                }
+            }
+            6 => {
+                // truncation at any line, in any section
+                let keep = rng.below(lines.len() + 1);
+                lines.truncate(keep);
+            }
+            7 => {
+                if let Some(k) = find(&lines, rng, "}").or_else(|| find(&lines, rng, "{")) {
+                    lines.remove(k);
+                }
+            }
+            _ => {
+                // a line repeated: a second ROOT, a JOINT without a block, a doubled section
+                if !lines.is_empty() {
+                    let k = rng.below(lines.len());
+                    let l = lines[k].clone();
+                    lines.insert(rng.below(lines.len() + 1), l);
+                }
+            }
+        }
+    }
+    lines.join("\n")
+}
+
+/// A valid ASF of `bones` bones, the first three children of the root and the rest a chain under
+/// the first, each with three dofs and their limits.
+fn asf_tree(bones: usize) -> String {
+    let mut s = String::from(
+        ":version 1.10\n:name fuzz\n:units\n  mass 1.0\n  length 0.45\n  angle deg\n:documentation\n  seed\n:root\n  \
+         order TX TY TZ RX RY RZ\n  axis XYZ\n  position 0 0 0\n  orientation 0 0 0\n:bonedata\n",
+    );
+    for k in 0..bones {
+        s.push_str(&format!(
+            "  begin\n    id {}\n    name b{k}\n    direction 0 1 0\n    length 2.5\n    axis 0 0 {} XYZ\n    \
+             dof rx ry rz\n    limits (-160.0 20.0)\n           (-70.0 70.0)\n           (-60.0 70.0)\n  end\n",
+            k + 1,
+            k % 90
+        ));
+    }
+    s.push_str(":hierarchy\n  begin\n");
+    let top = bones.min(3);
+    if top > 0 {
+        s.push_str(&format!("    root {}\n", (0..top).map(|k| format!("b{k}")).collect::<Vec<_>>().join(" ")));
+    }
+    for k in top..bones {
+        let parent = if k == top { 0 } else { k - 1 };
+        s.push_str(&format!("    b{parent} b{k}\n"));
+    }
+    s.push_str("  end\n");
+    s
+}
+
+/// ASF: thousands of bones, dof lists with unknown or repeated channels, limits of the wrong count
+/// or not numbers, hierarchy lines naming unknown bones or forming cycles, wrong units keywords,
+/// root order and axis, truncation at any line.
+fn mutate_asf(seed: &str, rng: &mut Rng) -> String {
+    let mut text = seed.to_string();
+    if rng.below(8) == 0 {
+        text = asf_tree(1 << rng.below(13));
+    }
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let find = |lines: &[String], rng: &mut Rng, prefix: &str| -> Option<usize> {
+        let hits: Vec<usize> = (0..lines.len()).filter(|&k| lines[k].trim_start().starts_with(prefix)).collect();
+        (!hits.is_empty()).then(|| hits[rng.below(hits.len())])
+    };
+    let bones = lines.iter().filter(|l| l.trim_start().starts_with("name b")).count().max(1);
+    for _ in 0..1 + rng.below(4) {
+        match rng.below(8) {
+            0 => {
+                if let Some(k) = find(&lines, rng, "dof") {
+                    let pool = ["rx", "ry", "rz", "tx", "ty", "tz", "l", "rw", "x", "RX", "1"];
+                    let n = if rng.below(4) == 0 { rng.below(5000) } else { rng.below(8) };
+                    let dofs: Vec<&str> = (0..n).map(|_| pool[rng.below(pool.len())]).collect();
+                    lines[k] = format!("    dof {}", dofs.join(" "));
+                }
+            }
+            1 => {
+                if let Some(k) = find(&lines, rng, "limits") {
+                    let pairs = if rng.below(4) == 0 { rng.below(5000) } else { rng.below(6) };
+                    let cells: Vec<String> =
+                        (0..pairs).map(|_| format!("({} {})", text_number(rng), text_number(rng))).collect();
+                    lines[k] = format!("    limits {}", cells.join(" "));
+                    if rng.below(2) == 0 {
+                        lines.insert(k + 1, format!("({} {})", text_number(rng), text_number(rng)));
+                    }
+                }
+            }
+            2 => {
+                // hierarchy lines: unknown bones, cycles, a bone its own parent, the root a child
+                if let Some(k) = find(&lines, rng, "end") {
+                    let (a, b) = (rng.below(bones), rng.below(bones));
+                    let line = match rng.below(4) {
+                        0 => format!("    b{a} nobody{b}"),
+                        1 => format!("    b{a} b{b}\n    b{b} b{a}"),
+                        2 => format!("    b{a} b{a} root"),
+                        _ => format!("    ghost{a} b{b}"),
+                    };
+                    lines.insert(k, line);
+                }
+            }
+            3 => {
+                if let Some(k) = find(&lines, rng, "angle").or_else(|| find(&lines, rng, "length")) {
+                    lines[k] = match rng.below(4) {
+                        0 => format!("  angle {}", ["grad", "DEG", "", "radians", "turns"][rng.below(5)]),
+                        1 => format!("  length {}", text_number(rng)),
+                        2 => format!("  mass {}", text_number(rng)),
+                        _ => String::new(),
+                    };
+                }
+            }
+            4 => {
+                if let Some(k) = find(&lines, rng, "order").or_else(|| find(&lines, rng, "axis")) {
+                    let pool = ["TX", "TY", "TZ", "RX", "RY", "RZ", "RX", "L", "XYZ", "XXY", "ZYX", "", "1"];
+                    let n = rng.below(8);
+                    let words: Vec<&str> = (0..n).map(|_| pool[rng.below(pool.len())]).collect();
+                    let key = if lines[k].contains("order") { "order" } else { "axis" };
+                    lines[k] = format!("  {key} {}", words.join(" "));
+                }
+            }
+            5 => {
+                // numbers of a bone: direction, length, axis, with missing, huge or non-finite values
+                let key = ["direction", "length", "axis", "position", "orientation"][rng.below(5)];
+                if let Some(k) = find(&lines, rng, key) {
+                    let values: Vec<String> = (0..rng.below(6)).map(|_| text_number(rng)).collect();
+                    lines[k] = format!("    {key} {}", values.join(" "));
+                }
+            }
+            6 => {
+                let keep = rng.below(lines.len() + 1);
+                lines.truncate(keep);
+            }
+            _ => {
+                // a line repeated or lost: a doubled bone name, a begin without end, a lost section
+                if !lines.is_empty() {
+                    let k = rng.below(lines.len());
+                    if rng.below(2) == 0 {
+                        let l = lines[k].clone();
+                        lines.insert(rng.below(lines.len() + 1), l);
+                    } else {
+                        lines.remove(k);
+                    }
+                }
+            }
+        }
+    }
+    lines.join("\n")
+}
+
+/// The harness: structural mutations of valid C3D, TRC, CSV, BVH and ASF files, and crafted AMC,
+/// each read under `catch_unwind` with its peak memory measured. Deterministic (seed 2020); prints
+/// its count.
 #[test]
 #[ignore = "minutes; run in release, see docs/formats.md"]
 fn fuzz_structure() {
@@ -535,32 +824,59 @@ fn fuzz_structure() {
     let csv_path = dir.join("seed.csv");
     csv::write_markers_csv(&csv_path, &seed_rec).expect("seed writes");
     let csv_seed = std::fs::read_to_string(&csv_path).expect("seed reads");
-    let _ = std::fs::remove_dir_all(&dir);
     let skeleton = humanoid();
+    let bvh_path = dir.join("seed.bvh");
+    let postures: Vec<primo::Posture> = (0..8)
+        .map(|k| primo::Posture {
+            q: (0..skeleton.dof_count()).map(|i| 0.3 * ((k * 7 + i) as f64 * 0.37).sin()).collect(),
+        })
+        .collect();
+    bvh::write_bvh(&bvh_path, &skeleton, &postures, 100.0).expect("seed writes");
+    let bvh_seed = std::fs::read_to_string(&bvh_path).expect("seed reads");
+    let _ = std::fs::remove_dir_all(&dir);
+    bvh::read_bvh_str(&bvh_seed, 0.01, Path::new("seed.bvh")).expect("the BVH seed reads");
+    let asf_seed = asf_tree(8);
+    asf::read_asf_str(&asf_seed, None, Path::new("seed.asf")).expect("the ASF seed reads");
 
     let (mut panics, mut worst_ratio, mut worst) = (0usize, 0.0f64, String::new());
+    // per format: inputs, inputs read without an error (the rest were refused), worst peak / bound
+    let mut per_format: std::collections::BTreeMap<&str, (usize, usize, f64)> = Default::default();
     for i in 0..inputs {
-        let kind = i % 4;
+        let kind = i % 6;
         let (label, len, outcome) = match kind {
             0 => {
                 let s = rng.below(c3d_seeds.len());
                 let f = mutate_c3d(&c3d_seeds[s], &c3d_offsets[s], &mut rng);
                 let (r, peak) =
                     peak_of(|| std::panic::catch_unwind(|| c3d::parse_c3d(&f, Path::new("f.c3d")).map(|_| ())));
-                ("c3d", f.len(), (r.is_err(), peak))
+                ("c3d", f.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
             }
             1 => {
                 let t = mutate_trc(&trc_seed, &mut rng);
                 let (r, peak) =
                     peak_of(|| std::panic::catch_unwind(|| trc::read_trc_str(&t, Path::new("f.trc")).map(|_| ())));
-                ("trc", t.len(), (r.is_err(), peak))
+                ("trc", t.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
             }
             2 => {
                 let t = mutate_csv(&csv_seed, &mut rng);
                 let (r, peak) = peak_of(|| {
                     std::panic::catch_unwind(|| csv::read_markers_csv_str(&t, 0.001, Path::new("f.csv")).map(|_| ()))
                 });
-                ("csv", t.len(), (r.is_err(), peak))
+                ("csv", t.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
+            }
+            3 => {
+                let t = mutate_bvh(&bvh_seed, &mut rng);
+                let (r, peak) = peak_of(|| {
+                    std::panic::catch_unwind(|| bvh::read_bvh_str(&t, 0.01, Path::new("f.bvh")).map(|_| ()))
+                });
+                ("bvh", t.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
+            }
+            4 => {
+                let t = mutate_asf(&asf_seed, &mut rng);
+                let (r, peak) = peak_of(|| {
+                    std::panic::catch_unwind(|| asf::read_asf_str(&t, None, Path::new("f.asf")).map(|_| ()))
+                });
+                ("asf", t.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
             }
             _ => {
                 let mut t = amc_bare_frames(rng.below(50_000));
@@ -572,12 +888,16 @@ fn fuzz_structure() {
                         asf::read_amc_str(&t, &skeleton, 0.0254, Path::new("f.amc")).map(|_| ())
                     })
                 });
-                ("amc", t.len(), (r.is_err(), peak))
+                ("amc", t.len(), (r.is_err(), matches!(r, Ok(Ok(()))), peak))
             }
         };
-        let (panicked, peak) = outcome;
+        let (panicked, read, peak) = outcome;
         panics += usize::from(panicked);
         let ratio = peak as f64 / bound(len) as f64;
+        let tally = per_format.entry(label).or_default();
+        tally.0 += 1;
+        tally.1 += usize::from(read);
+        tally.2 = tally.2.max(ratio);
         if ratio > worst_ratio {
             worst_ratio = ratio;
             worst = format!("input {i} ({label}, {len} bytes): peak {peak} bytes");
@@ -587,6 +907,9 @@ fn fuzz_structure() {
         if (i + 1) % 1000 == 0 {
             eprintln!("fuzz_structure: {} inputs so far", i + 1);
         }
+    }
+    for (label, (n, read, ratio)) in &per_format {
+        eprintln!("fuzz_structure: {label}: {n} inputs, {read} read, worst peak {:.1} % of the bound", 100.0 * ratio);
     }
     eprintln!(
         "fuzz_structure: {inputs} inputs (seed 2020), {panics} panics, worst peak {:.1} % of the bound: {worst}",

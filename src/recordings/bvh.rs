@@ -149,6 +149,12 @@ const LENGTH_DECIMALS: usize = 8;
 const ANGLE_DECIMALS: usize = 6;
 /// Indentation stops growing past this depth (it has no meaning; it keeps very deep trees small).
 const MAX_INDENT: usize = 32;
+/// The most joints (End Sites included) a BVH may declare. A joint can be written in ten bytes
+/// (`JOINT a {`) but costs hundreds of bytes once it is a node, a joint of the skeleton and a slot
+/// of every posture, so the joint count is the one thing a bound on memory proportional to the
+/// file (issue 20) cannot pay for; this cap keeps the whole hierarchy within the fixed part of that
+/// bound. Real rigs stay far below it (CMU 31 joints, game rigs a few hundred).
+const MAX_JOINTS: usize = 65_536;
 
 /// Options of the BVH reader and writer.
 ///
@@ -234,7 +240,12 @@ pub fn read_bvh_str(text: &str, units_m: f64, path: &Path) -> Result<MotionClip,
     }
     let err = |line: usize, msg: String| RecordingError::format(path, Location::Line(line), msg);
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-    let mut toks: Vec<Tok> = Vec::new();
+    // The parser looks ahead, so the hierarchy's words are held at once. Counting them first gives
+    // the vector its exact size: a hierarchy of one-byte words then costs one 24-byte record per
+    // two bytes of file, where a growing vector would hold three times that while it reallocates.
+    let is_motion = |l: &str| l.split_whitespace().next().is_some_and(|w| w.eq_ignore_ascii_case("MOTION"));
+    let hierarchy_words: usize = text.lines().take_while(|l| !is_motion(l)).map(|l| l.split_whitespace().count()).sum();
+    let mut toks: Vec<Tok> = Vec::with_capacity(hierarchy_words);
     let mut motion_line = None;
     let mut last_line = 0;
     for (n, l) in lines.by_ref() {
@@ -261,6 +272,12 @@ pub fn read_bvh_str(text: &str, units_m: f64, path: &Path) -> Result<MotionClip,
         let kw = t.text.to_ascii_uppercase();
         if pending.is_some() && kw != "{" {
             return Err(err(t.line, format!("expected '{{', found '{}'", t.text)));
+        }
+        if nodes.len() >= MAX_JOINTS && matches!(kw.as_str(), "ROOT" | "JOINT" | "END") {
+            return Err(RecordingError::Unsupported {
+                path: path.to_path_buf(),
+                message: format!("line {}: more than {MAX_JOINTS} joints (End Sites included)", t.line),
+            });
         }
         match kw.as_str() {
             "ROOT" | "JOINT" => {
