@@ -165,6 +165,20 @@ fn bvh_long_offset(values: usize) -> String {
     )
 }
 
+/// An ASF of `bones` bones that say only their name, all children of the root.
+fn asf_bare_bones(bones: usize) -> String {
+    let mut t = String::from(":root\n  order TX TY TZ RX RY RZ\n:bonedata\n");
+    for k in 0..bones {
+        t.push_str(&format!("begin\nname b{k}\nend\n"));
+    }
+    t.push_str(":hierarchy\nbegin\nroot");
+    for k in 0..bones {
+        t.push_str(&format!(" b{k}"));
+    }
+    t.push_str("\nend\n");
+    t
+}
+
 /// Writes `bytes` to a fresh temporary file named `name` (the reads below go through the file, so
 /// that the measured peak includes reading it).
 fn temp_file(name: &str, bytes: &[u8]) -> std::path::PathBuf {
@@ -297,7 +311,68 @@ fn bvh_of_a_million_nested_joints_is_refused_within_the_bound() {
     let (result, peak) = peak_of(|| bvh::read_bvh(&path, 0.01));
     assert_bounded("bvh 1 M nested JOINT blocks", text.len(), peak);
     let e = result.expect_err("refused").to_string();
-    assert!(e.contains("deep.bvh") && e.contains("line 65539: more than 65536 joints"), "{e}");
+    assert!(e.contains("deep.bvh") && e.contains("line 32771: more than 32768 joints"), "{e}");
+}
+
+/// An ASF of half a million bare bones (`begin`, `name`, `end`: 20 bytes each) under the root:
+/// refused at the bone past the cap, within the bound.
+#[test]
+fn asf_of_bare_bones_is_refused_within_the_bound() {
+    let text = asf_bare_bones(500_000);
+    let path = temp_file("bones.asf", text.as_bytes());
+    let (result, peak) = peak_of(|| asf::read_asf(&path, None));
+    assert_bounded("asf 500k bare bones", text.len(), peak);
+    let e = result.expect_err("refused").to_string();
+    assert!(e.contains("bones.asf") && e.contains("line 49156: more than 16384 bones"), "{e}");
+}
+
+/// An ASF of as many bones as the cap allows reads, within the bound of its 0.5 MB.
+#[test]
+fn asf_at_the_bone_cap_reads_within_the_bound() {
+    let text = asf_bare_bones(16_384);
+    let (result, peak) = peak_of(|| asf::read_asf_str(&text, None, Path::new("cap.asf")));
+    assert_bounded("asf 16384 bare bones", text.len(), peak);
+    let skeleton = result.expect("reads");
+    assert!(skeleton.joints().len() > 16_384, "{} joints", skeleton.joints().len());
+}
+
+/// A BVH of as many joints as the cap allows (16,383 joints and their End Sites, flat under the root)
+/// reads, within the bound.
+#[test]
+fn bvh_at_the_joint_cap_reads_within_the_bound() {
+    let mut text = String::from("HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n");
+    for k in 0..16_383 {
+        text.push_str(&format!(
+            "JOINT j{k}\n{{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\nEnd Site\n{{\nOFFSET 0 1 0\n}}\n}}\n"
+        ));
+    }
+    text.push_str("End Site\n{\nOFFSET 0 1 0\n}\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n");
+    let row = vec!["0.5"; 3 + 16_383].join(" ");
+    text.push_str(&format!("{row}\n{row}\n"));
+    let (result, peak) = peak_of(|| bvh::read_bvh_str(&text, 0.01, Path::new("cap.bvh")));
+    assert_bounded("bvh 32768 joints", text.len(), peak);
+    let clip = result.expect("reads");
+    assert_eq!(clip.postures.len(), 2);
+}
+
+/// A dof line of a million `l` (a channel that may repeat) is refused, within the bound.
+#[test]
+fn asf_dof_line_of_a_million_channels_is_refused_within_the_bound() {
+    let text = asf_bare_bones(1).replacen("name b0\n", &format!("name b0\ndof{}\n", " l".repeat(1_000_000)), 1);
+    let (result, peak) = peak_of(|| asf::read_asf_str(&text, None, Path::new("dof.asf")));
+    assert_bounded("asf dof line of 1 M channels", text.len(), peak);
+    let e = result.expect_err("refused").to_string();
+    assert!(e.contains("dof.asf: line 6: dof: 1000000 channels"), "{e}");
+}
+
+/// A hierarchy line naming a bone a million times is refused, within the bound.
+#[test]
+fn asf_hierarchy_of_a_million_children_is_refused_within_the_bound() {
+    let text = asf_bare_bones(1).replacen("root b0", &format!("root{}", " b0".repeat(1_000_000)), 1);
+    let (result, peak) = peak_of(|| asf::read_asf_str(&text, None, Path::new("kids.asf")));
+    assert_bounded("asf hierarchy of 1 M children", text.len(), peak);
+    let e = result.expect_err("refused").to_string();
+    assert!(e.contains("kids.asf") && e.contains("line 9: the hierarchy lists more than 16384 children"), "{e}");
 }
 
 /// A coordinate no recording can hold is a missing sample with a warning, not a valid one.

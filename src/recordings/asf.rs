@@ -229,8 +229,21 @@ fn tokens(line: &str) -> Vec<&str> {
         Some(p) => &line[..p],
         None => line,
     };
-    line.split(|c: char| c.is_whitespace() || c == ',' || c == '(' || c == ')').filter(|t| !t.is_empty()).collect()
+    let words =
+        || line.split(|c: char| c.is_whitespace() || c == ',' || c == '(' || c == ')').filter(|t| !t.is_empty());
+    // Counted first so that a line of one-byte words costs one 16-byte slice per two bytes, not
+    // three times that while a growing vector reallocates (issue 20: memory bounded by the file).
+    let mut out = Vec::with_capacity(words().count());
+    out.extend(words());
+    out
 }
+
+/// The most bones an ASF may define, and the most children its hierarchy may list. A bone can be
+/// written in twenty bytes (`begin`, `name b1`, `end`) but costs a few kilobytes once it is a
+/// joint of the skeleton and a slot of every posture, so the bone count is the one thing a bound on
+/// memory proportional to the file (issue 20) cannot pay for; this cap keeps the skeleton within
+/// the fixed part of that bound. Real skeletons stay far below it (the CMU ASF has 30 bones).
+const MAX_BONES: usize = 16_384;
 
 fn parse_order(token: &str) -> Option<[usize; 3]> {
     let t = token.to_ascii_uppercase();
@@ -321,6 +334,7 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
     let mut bones: Vec<Bone> = Vec::new();
     let mut current: Option<Bone> = None;
     let mut in_hierarchy_block = false;
+    let mut hierarchy_children = 0usize;
     let mut children: HashMap<String, Vec<(String, usize)>> = HashMap::new();
     let mut name_line: HashMap<String, usize> = HashMap::new();
     let mut asf_name = String::new();
@@ -407,6 +421,12 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
             },
             Section::BoneData => {
                 if key == "begin" && current.is_none() {
+                    if bones.len() >= MAX_BONES {
+                        return Err(RecordingError::Unsupported {
+                            path: path.to_path_buf(),
+                            message: format!("line {n}: more than {MAX_BONES} bones"),
+                        });
+                    }
                     limits_open = false;
                     current = Some(Bone {
                         name: String::new(),
@@ -485,6 +505,13 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
                     }
                     "dof" => {
                         bone.dofs.clear();
+                        // `l` may repeat, so the count is bounded apart: seven is one of each.
+                        if toks.len() - 1 > 7 {
+                            return Err(err(
+                                n,
+                                format!("dof: {} channels (at most rx ry rz tx ty tz l)", toks.len() - 1),
+                            ));
+                        }
                         for t in &toks[1..] {
                             match parse_dof_token(t) {
                                 Some(d) if d == AsfDof::L || !bone.dofs.contains(&d) => bone.dofs.push(d),
@@ -507,6 +534,13 @@ pub fn parse_asf(text: &str, units_m: Option<f64>, path: &Path) -> Result<AsfSke
                     if !in_hierarchy_block {
                         return Err(err(n, format!("'{first}' outside the hierarchy's begin/end")));
                     }
+                    if hierarchy_children + toks.len() - 1 > MAX_BONES {
+                        return Err(RecordingError::Unsupported {
+                            path: path.to_path_buf(),
+                            message: format!("line {n}: the hierarchy lists more than {MAX_BONES} children"),
+                        });
+                    }
+                    hierarchy_children += toks.len() - 1;
                     let entry = children.entry(first.to_lowercase()).or_default();
                     for c in &toks[1..] {
                         entry.push((c.to_lowercase(), n));

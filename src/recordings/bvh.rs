@@ -150,11 +150,11 @@ const ANGLE_DECIMALS: usize = 6;
 /// Indentation stops growing past this depth (it has no meaning; it keeps very deep trees small).
 const MAX_INDENT: usize = 32;
 /// The most joints (End Sites included) a BVH may declare. A joint can be written in ten bytes
-/// (`JOINT a {`) but costs hundreds of bytes once it is a node, a joint of the skeleton and a slot
+/// (`JOINT a {`) but costs a few kilobytes once it is a node, a joint of the skeleton and a slot
 /// of every posture, so the joint count is the one thing a bound on memory proportional to the
 /// file (issue 20) cannot pay for; this cap keeps the whole hierarchy within the fixed part of that
 /// bound. Real rigs stay far below it (CMU 31 joints, game rigs a few hundred).
-const MAX_JOINTS: usize = 65_536;
+const MAX_JOINTS: usize = 32_768;
 
 /// Options of the BVH reader and writer.
 ///
