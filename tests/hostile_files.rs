@@ -655,7 +655,8 @@ fn bvh_nested(depth: usize, closed: bool, frames: usize) -> String {
 fn mutate_bvh(seed: &str, rng: &mut Rng) -> String {
     let mut text = seed.to_string();
     if rng.below(8) == 0 {
-        text = bvh_nested(1 << rng.below(13), rng.below(4) != 0, rng.below(4));
+        // up to 32,768 joints deep: past the reader's cap at the top
+        text = bvh_nested(1 << rng.below(16), rng.below(4) != 0, rng.below(4));
     }
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let find = |lines: &[String], rng: &mut Rng, prefix: &str| -> Option<usize> {
@@ -684,9 +685,13 @@ fn mutate_bvh(seed: &str, rng: &mut Rng) -> String {
             }
             1 => {
                 if let Some(k) = find(&lines, rng, "OFFSET") {
-                    let n = rng.below(6);
-                    let values: Vec<String> = (0..n).map(|_| text_number(rng)).collect();
-                    lines[k] = format!("OFFSET {}", values.join(" "));
+                    if rng.below(16) == 0 {
+                        // a hierarchy of one-byte words, megabytes of them
+                        lines[k] = format!("OFFSET{}", " 0".repeat(rng.below(2_000_000)));
+                    } else {
+                        let values: Vec<String> = (0..rng.below(6)).map(|_| text_number(rng)).collect();
+                        lines[k] = format!("OFFSET {}", values.join(" "));
+                    }
                 }
             }
             2 => {
@@ -717,7 +722,8 @@ fn mutate_bvh(seed: &str, rng: &mut Rng) -> String {
             5 => {
                 // thousands of rows: of the right width (copies of the last) or of one value
                 let row = if rng.below(2) == 0 { lines.last().cloned().unwrap_or_default() } else { "0".into() };
-                for _ in 0..rng.below(20_000) {
+                // at most about 8 MB of rows, whatever their width
+                for _ in 0..rng.below(20_000).min(8_000_000 / (row.len() + 1)) {
                     lines.push(row.clone());
                 }
             }
@@ -778,7 +784,8 @@ fn asf_tree(bones: usize) -> String {
 fn mutate_asf(seed: &str, rng: &mut Rng) -> String {
     let mut text = seed.to_string();
     if rng.below(8) == 0 {
-        text = asf_tree(1 << rng.below(13));
+        // up to 32,768 bones: past the reader's cap at the top
+        text = asf_tree(1 << rng.below(16));
     }
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let find = |lines: &[String], rng: &mut Rng, prefix: &str| -> Option<usize> {
@@ -791,9 +798,14 @@ fn mutate_asf(seed: &str, rng: &mut Rng) -> String {
             0 => {
                 if let Some(k) = find(&lines, rng, "dof") {
                     let pool = ["rx", "ry", "rz", "tx", "ty", "tz", "l", "rw", "x", "RX", "1"];
-                    let n = if rng.below(4) == 0 { rng.below(5000) } else { rng.below(8) };
-                    let dofs: Vec<&str> = (0..n).map(|_| pool[rng.below(pool.len())]).collect();
-                    lines[k] = format!("    dof {}", dofs.join(" "));
+                    if rng.below(8) == 0 {
+                        // `l` may repeat: a line of a million of them
+                        lines[k] = format!("    dof{}", " l".repeat(rng.below(1_000_000)));
+                    } else {
+                        let n = if rng.below(4) == 0 { rng.below(5000) } else { rng.below(8) };
+                        let dofs: Vec<&str> = (0..n).map(|_| pool[rng.below(pool.len())]).collect();
+                        lines[k] = format!("    dof {}", dofs.join(" "));
+                    }
                 }
             }
             1 => {
@@ -811,8 +823,9 @@ fn mutate_asf(seed: &str, rng: &mut Rng) -> String {
                 // hierarchy lines: unknown bones, cycles, a bone its own parent, the root a child
                 if let Some(k) = find(&lines, rng, "end") {
                     let (a, b) = (rng.below(bones), rng.below(bones));
-                    let line = match rng.below(4) {
+                    let line = match rng.below(5) {
                         0 => format!("    b{a} nobody{b}"),
+                        4 => format!("    b{a}{}", format!(" b{b}").repeat(rng.below(200_000))),
                         1 => format!("    b{a} b{b}\n    b{b} b{a}"),
                         2 => format!("    b{a} b{a} root"),
                         _ => format!("    ghost{a} b{b}"),
@@ -874,7 +887,7 @@ fn mutate_asf(seed: &str, rng: &mut Rng) -> String {
 #[test]
 #[ignore = "minutes; run in release, see docs/formats.md"]
 fn fuzz_structure() {
-    let inputs: usize = std::env::var("PRIMO_FUZZ_INPUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(30_000);
+    let inputs: usize = std::env::var("PRIMO_FUZZ_INPUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(60_000);
     let mut rng = Rng(2020);
     let seed_rec = seed_recording(12, 40);
     let c3d_seeds: Vec<Vec<u8>> = [
