@@ -994,6 +994,11 @@ impl Host {
         self.live(a.func, id)?;
         self.set(id, Change::Remove)
     }
+    /// The id of a live named constraint (the bindings' fast path of `constraint(name)`; `None`
+    /// goes the generic way, which raises the error).
+    pub(crate) fn constraint_id(&self, name: &str) -> Option<u64> {
+        self.by_name.get(name).copied()
+    }
     pub fn constraint(&mut self, a: &Args) -> HostResult {
         let name = a.str(0)?;
         match self.by_name.get(name) {
@@ -1355,17 +1360,25 @@ impl Host {
     }
 
     pub fn frame_sensor(&mut self, a: &Args) -> HostResult {
-        let name = a.str(0)?;
-        Ok(self.sample(name).map_or(Value::Unit, |s| Value::Vec3(s.position)))
+        Ok(self.sensor_position(a.str(0)?).map_or(Value::Unit, Value::Vec3))
     }
     pub fn frame_has(&mut self, a: &Args) -> HostResult {
-        let name = a.str(0)?;
-        Ok(Value::Bool(self.sample(name).is_some()))
+        Ok(Value::Bool(self.sensor_present(a.str(0)?)))
     }
     pub fn frame_orientation(&mut self, a: &Args) -> HostResult {
-        let name = a.str(0)?;
-        let q = self.sample(name).and_then(|s| s.orientation).and_then(sensor_rotation);
-        Ok(q.map_or(Value::Unit, Value::Quat))
+        Ok(self.sensor_orientation(a.str(0)?).map_or(Value::Unit, Value::Quat))
+    }
+    /// `frame.sensor(name)` for the bindings' typed fast paths, which pass a borrowed name.
+    pub(crate) fn sensor_position(&mut self, name: &str) -> Option<DVec3> {
+        self.sample(name).map(|s| s.position)
+    }
+    /// `frame.has(name)`.
+    pub(crate) fn sensor_present(&mut self, name: &str) -> bool {
+        self.sample(name).is_some()
+    }
+    /// `frame.orientation(name)`.
+    pub(crate) fn sensor_orientation(&mut self, name: &str) -> Option<DQuat> {
+        self.sample(name).and_then(|s| s.orientation).and_then(sensor_rotation)
     }
     pub fn frame_time(&self) -> f64 {
         self.frame.time_s
@@ -1378,8 +1391,9 @@ impl Host {
 
     /// Applies the queued commands to the shadow set and, when given, to the session's set.
     pub fn commit(&mut self, mut real: Option<&mut TaskSet>) {
-        let queue = std::mem::take(&mut self.queue);
-        for command in queue {
+        // Drained rather than dropped: the next frame queues into the same allocation.
+        let mut queue = std::mem::take(&mut self.queue);
+        for command in queue.drain(..) {
             match command {
                 Command::Create { id, task, binding, parts } => {
                     let Some(entry) = id.checked_sub(1).and_then(|i| self.entries.get_mut(i as usize)) else {
@@ -1440,6 +1454,7 @@ impl Host {
             }
         }
         self.journal.clear();
+        self.queue = queue;
     }
 
     /// Drops everything a failed callback queued and undoes its registry changes.

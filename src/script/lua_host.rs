@@ -562,10 +562,17 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
         let names = set_goal.param_names();
         let func = lua.create_function(move |lua, args: MultiValue| {
             let handle = to_value(&t, args.front().unwrap_or(&LuaValue::Nil), 0).unwrap_or(Value::Foreign("table"));
-            let nums: Vec<f64> = args.iter().skip(1).filter_map(lua_num).collect();
-            let goal = match (parts, nums.as_slice()) {
-                (3, [x, y, z]) => Value::Vec3(DVec3::new(*x, *y, *z)),
-                (4, [w, x, y, z]) => Value::Quat(DQuat::from_xyzw(*x, *y, *z, *w)),
+            let mut nums = [0.0; 4];
+            let mut count = 0;
+            for x in args.iter().skip(1).filter_map(lua_num) {
+                if count < nums.len() {
+                    nums[count] = x;
+                }
+                count += 1;
+            }
+            let goal = match (parts, count, nums) {
+                (3, 3, [x, y, z, _]) => Value::Vec3(DVec3::new(x, y, z)),
+                (4, 4, [w, x, y, z]) => Value::Quat(DQuat::from_xyzw(x, y, z, w)),
                 _ => Value::Foreign("vector with a component that is not a number"),
             };
             run_host(lua, &h, set_goal, &names, &[handle, goal]).map(|_| ())
@@ -587,19 +594,48 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
     let constraint = api::find("constraint").ok_or_else(|| lua_err("constraint missing from the API table"))?;
     let (h, t, names) = (host.clone(), types.clone(), constraint.param_names());
     let func = lua.create_function(move |lua, name: mlua::LuaString| {
-        let values = [Value::Str(name.to_string_lossy())];
-        match (constraint.call)(&mut lock(&h), &Args { func: constraint.name, names: &names, values: &values }) {
-            Ok(Value::Handle(id)) => Ok(Some(t.handle_table(lua, id)?)),
-            _ => Ok(None),
-        }
+        let id = match name.to_str() {
+            Ok(name) => lock(&h).constraint_id(&name),
+            // Not UTF-8: the generic lookup, with the name as the generic path would read it.
+            Err(_) => {
+                let values = [Value::Str(name.to_string_lossy())];
+                match (constraint.call)(&mut lock(&h), &Args { func: constraint.name, names: &names, values: &values })
+                {
+                    Ok(Value::Handle(id)) => Some(id),
+                    _ => None,
+                }
+            }
+        };
+        id.map(|id| t.handle_table(lua, id)).transpose()
     })?;
     fast.raw_set("constraint", func)?;
     for m in api::FRAME_METHODS {
         let h = host.clone();
         let names = m.param_names();
         let func = lua.create_function(move |lua, name: LuaValue| {
-            let name = name_arg(lua, m.name, &name)?;
             let mut out = MultiValue::new();
+            // The usual call, a UTF-8 name: read in place, without copying it.
+            if let LuaValue::String(s) = &name {
+                if let Ok(name) = s.to_str() {
+                    let mut host = lock(&h);
+                    match m.name {
+                        "sensor" => match host.sensor_position(&name) {
+                            Some(v) => out.extend([v.x, v.y, v.z].map(LuaValue::Number)),
+                            None => out.push_back(LuaValue::Nil),
+                        },
+                        "orientation" => match host.sensor_orientation(&name) {
+                            Some(q) => out.extend([q.w, q.x, q.y, q.z].map(LuaValue::Number)),
+                            None => out.push_back(LuaValue::Nil),
+                        },
+                        "has" => out.push_back(LuaValue::Boolean(host.sensor_present(&name))),
+                        _ => {}
+                    }
+                    if !out.is_empty() {
+                        return Ok(out);
+                    }
+                }
+            }
+            let name = name_arg(lua, m.name, &name)?;
             match run_host(lua, &h, m, &names, &[Value::Str(name)])? {
                 Value::Vec3(v) => out.extend([LuaValue::Number(v.x), LuaValue::Number(v.y), LuaValue::Number(v.z)]),
                 Value::Quat(q) => out.extend([q.w, q.x, q.y, q.z].map(LuaValue::Number)),
