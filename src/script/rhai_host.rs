@@ -13,17 +13,25 @@
 //!
 //! The top level is evaluated as a module ([`Module::eval_ast_as_new`]) and registered as a global
 //! module, so that the recipe's functions carry their environment (the modules the top level
-//! imported, and `global::` constants) into every later call. Callbacks are then called by name with
-//! `eval_ast(false)`, which does not run the top level again.
+//! imported, and `global::` constants) into every later call.
+//!
+//! Callbacks are run by a one-call script (`on_frame(frame)`, compiled once) evaluated with a
+//! function-resolution cache ([`Caches`]) that the recipe keeps from one run to the next. Rhai's own
+//! `call_fn` starts every run with an empty cache, so every call in a callback would be looked up
+//! again on every frame (hashing the argument types and searching every module, then every
+//! `Dynamic` variant of the signature): the larger part of a short callback's time. The engine's
+//! functions never change after the load, so the cached resolutions stay valid; Rhai itself clears
+//! the cache when a run imports a module. Each run still gets a fresh [`GlobalRuntimeState`], and
+//! with it the whole operation budget.
 
 use super::api::{self, ApiFn};
-use super::budget::{fmt_budget, Deadline};
+use super::budget::{fmt_budget, Callback, Deadline};
 use super::host::{self, fmt_quat, fmt_vec3, lock, Args, SensorEvent, SharedHost, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
 use rhai::{
-    Array, CallFnOptions, Dynamic, Engine, EvalAltResult, ImmutableString, Map, Module, ModuleResolver, Position,
-    Scope, Shared, AST, INT,
+    Array, Caches, Dynamic, Engine, EvalAltResult, ImmutableString, Map, Module, ModuleResolver, Position, Scope,
+    Shared, AST, INT,
 };
 use std::any::TypeId;
 use std::collections::HashMap;
@@ -150,10 +158,40 @@ fn register_fast_paths(engine: &mut Engine, host: &SharedHost) {
     engine.register_fn("set_goal", move |handle: Handle, q: DQuat| {
         call_values(&h, set_goal, &["h", "value"], &[Value::Handle(handle.0), Value::Quat(q)])
     });
+    // A known name is looked up without copying it; an unknown one takes the generic path, which
+    // raises the error.
     let h = host.clone();
     engine.register_fn("constraint", move |name: ImmutableString| {
+        if let Some(id) = lock(&h).constraint_id(&name) {
+            return Ok(Dynamic::from(Handle(id)));
+        }
         call_values(&h, constraint, &["name"], &[Value::Str(name.to_string())])
     });
+    // The frame methods with a string name (these replace the raw registrations of the same
+    // signature); any other argument still reaches the host's message.
+    let h = host.clone();
+    engine.register_fn("sensor", move |_: &mut FrameRef, name: ImmutableString| {
+        lock(&h).sensor_position(&name).map_or(Dynamic::UNIT, Dynamic::from)
+    });
+    let h = host.clone();
+    engine.register_fn("has", move |_: &mut FrameRef, name: ImmutableString| lock(&h).sensor_present(&name));
+    let h = host.clone();
+    engine.register_fn("orientation", move |_: &mut FrameRef, name: ImmutableString| {
+        lock(&h).sensor_orientation(&name).map_or(Dynamic::UNIT, Dynamic::from)
+    });
+    // Maths need no host: the same helper functions, called without locking it.
+    let math =
+        |name: &'static str, f: fn(&Args) -> host::HostResult, names: &'static [&'static str], values: &[Value]| {
+            f(&Args { func: name, names, values }).map(from_value).map_err(|e| script_error(e.0))
+        };
+    engine.register_fn("quat_axis_angle", move |axis: DVec3, angle: f64| {
+        math("quat_axis_angle", host::m_quat_axis_angle, &["axis", "angle"], &[Value::Vec3(axis), Value::Float(angle)])
+    });
+    engine.register_fn("rotate", move |q: DQuat, v: DVec3| {
+        math("rotate", host::m_rotate, &["q", "v"], &[Value::Quat(q), Value::Vec3(v)])
+    });
+    engine.register_fn("rad", move |degrees: f64| math("rad", host::m_rad, &["degrees"], &[Value::Float(degrees)]));
+    engine.register_fn("deg", move |radians: f64| math("deg", host::m_deg, &["radians"], &[Value::Float(radians)]));
 }
 
 /// Serves `import "lib/x"` from the allowed folders only, each file once per recipe.
@@ -208,15 +246,25 @@ impl ModuleResolver for SandboxResolver {
     }
 }
 
+/// The compiled call of one callback the recipe defines: `on_frame(frame)` with `frame` a variable.
+struct CallSite {
+    name: &'static str,
+    /// The argument's variable name in `ast`.
+    arg: &'static str,
+    ast: AST,
+}
+
 pub(crate) struct RhaiRecipe {
     engine: Engine,
+    /// Holds the callback's argument during a run (rewound after it).
     scope: Scope<'static>,
-    callbacks: AST,
+    /// Function resolutions, kept across callback runs (see the module documentation).
+    caches: Caches,
     path: PathBuf,
     limits: Limits,
-    has_on_frame: bool,
-    has_lost: bool,
-    has_found: bool,
+    on_frame: Option<CallSite>,
+    on_lost: Option<CallSite>,
+    on_found: Option<CallSite>,
     /// Where each callback starts: the place reported for errors that Rhai gives without a
     /// position (the operation budget, the call depth and the size limits).
     callback_lines: HashMap<String, usize>,
@@ -276,15 +324,29 @@ impl RhaiRecipe {
             .iter()
             .filter_map(|n| definition_line(source, n).map(|l| (n.to_string(), l)))
             .collect();
+        let site = |defined: bool, name: &'static str, arg: &'static str| -> Result<Option<CallSite>, RecipeError> {
+            if !defined {
+                return Ok(None);
+            }
+            let mut scope = Scope::new();
+            scope.push_dynamic(arg, Dynamic::UNIT);
+            let ast = engine.compile_with_scope(&scope, format!("{name}({arg})")).map_err(|e| {
+                RecipeError::new(path, None, None, format!("cannot prepare the call of {name}: {}", e.0))
+            })?;
+            Ok(Some(CallSite { name, arg, ast }))
+        };
+        let on_frame = site(has_on_frame, "on_frame", "frame")?;
+        let on_lost = site(has_lost, "on_sensor_lost", "name")?;
+        let on_found = site(has_found, "on_sensor_found", "name")?;
         let mut recipe = RhaiRecipe {
             engine,
             scope: Scope::new(),
-            callbacks: AST::empty(),
+            caches: Caches::new(),
             path: path.to_path_buf(),
             limits: limits.clone(),
-            has_on_frame,
-            has_lost,
-            has_found,
+            on_frame,
+            on_lost,
+            on_found,
             callback_lines,
             deadline: Arc::new(Deadline::default()),
             watching_time: false,
@@ -306,38 +368,66 @@ impl RhaiRecipe {
         }
     }
 
-    fn call(&mut self, name: &str, arg: Dynamic) -> Result<(), RecipeError> {
-        let options = CallFnOptions::new().eval_ast(false).rewind_scope(true).in_all_namespaces(true);
+    /// Runs one callback with a fresh operation budget and the kept resolution cache.
+    fn call(
+        engine: &Engine,
+        scope: &mut Scope<'static>,
+        caches: &mut Caches,
+        site: &CallSite,
+    ) -> Result<Dynamic, Box<EvalAltResult>> {
+        let mut global = engine.new_global_runtime_state();
+        // The only entry point of Rhai 1.x that evaluates with the caller's `Caches`.
+        #[allow(deprecated)]
+        let result = engine.eval_statements_raw(&mut global, caches, scope, site.ast.statements());
+        scope.rewind(0);
+        result.map_err(|mut e| {
+            // As `Engine::call_fn` reports it: without the frame of the call itself, and budget and
+            // size errors without a place (the call's place is the one-call script's).
+            if matches!(&*e, EvalAltResult::ErrorInFunctionCall(name, ..) if name == site.name) {
+                if let EvalAltResult::ErrorInFunctionCall(_, _, inner, _) = *e {
+                    e = inner;
+                }
+            }
+            if e.is_system_exception() {
+                e.set_position(Position::NONE);
+            }
+            e
+        })
+    }
+
+    fn run(&mut self, which: Callback, arg: Dynamic) -> Result<(), RecipeError> {
+        let site = match which {
+            Callback::OnFrame => &self.on_frame,
+            Callback::OnSensorLost => &self.on_lost,
+            Callback::OnSensorFound => &self.on_found,
+        };
+        let Some(site) = site else { return Ok(()) };
+        self.scope.push_dynamic(site.arg, arg);
         self.deadline.arm(self.limits.callback_time_budget);
-        let result =
-            self.engine.call_fn_with_options::<Dynamic>(options, &mut self.scope, &self.callbacks, name, (arg,));
+        let result = Self::call(&self.engine, &mut self.scope, &mut self.caches, site);
         self.deadline.disarm();
         result.map(|_| ()).map_err(|e| {
             let mut err = convert_error(&e, &self.path, &self.limits);
             if err.line.is_none() && err.file == self.path {
-                err.line = self.callback_lines.get(name).copied();
-                err.message = format!("{} (in {name})", err.message);
+                err.line = self.callback_lines.get(site.name).copied();
+                err.message = format!("{} (in {})", err.message, site.name);
             }
             err
         })
     }
 
     pub(crate) fn on_frame(&mut self) -> Result<(), RecipeError> {
-        if !self.has_on_frame {
-            return Ok(());
-        }
-        self.call("on_frame", Dynamic::from(FrameRef))
+        self.run(Callback::OnFrame, Dynamic::from(FrameRef))
     }
 
     pub(crate) fn on_event(&mut self, event: &SensorEvent) -> Result<(), RecipeError> {
         match event {
-            SensorEvent::Lost(name) if self.has_lost => {
-                self.call("on_sensor_lost", Dynamic::from(ImmutableString::from(name.as_str())))
+            SensorEvent::Lost(name) => {
+                self.run(Callback::OnSensorLost, Dynamic::from(ImmutableString::from(name.as_str())))
             }
-            SensorEvent::Found(name) if self.has_found => {
-                self.call("on_sensor_found", Dynamic::from(ImmutableString::from(name.as_str())))
+            SensorEvent::Found(name) => {
+                self.run(Callback::OnSensorFound, Dynamic::from(ImmutableString::from(name.as_str())))
             }
-            _ => Ok(()),
         }
     }
 }
