@@ -1503,9 +1503,12 @@ impl Host {
         }
         for k in 0..self.bound.len() {
             let id = self.bound[k];
-            let e = &self.entries[id as usize - 1];
-            let (Some(h), Some(sensor), kind) = (e.real, e.binding.clone(), e.kind) else { continue };
+            let e = &mut self.entries[id as usize - 1];
+            let (Some(h), kind) = (e.real, e.kind) else { continue };
+            // Lent out of the entry for the lookup (which needs `&mut self`), not copied.
+            let Some(sensor) = e.binding.take() else { continue };
             let sample = self.sample(&sensor);
+            self.entries[id as usize - 1].binding = Some(sensor);
             let goal = sample.and_then(|s| {
                 let q = s.orientation.and_then(sensor_rotation);
                 match kind {

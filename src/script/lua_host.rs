@@ -139,6 +139,9 @@ pub(crate) struct LuaRecipe {
     on_lost: Option<Function>,
     on_found: Option<Function>,
     frame: Table,
+    /// The keys `time` and `index` of `frame`, made once: pushing a Rust `&str` key interns the
+    /// string again on every frame.
+    frame_keys: (mlua::LuaString, mlua::LuaString),
     budget: Arc<Budget>,
     chunks: Chunks,
     path: PathBuf,
@@ -418,12 +421,15 @@ impl LuaRecipe {
         let lua = Lua::new_with(libs, LuaOptions::default()).map_err(setup_error)?;
         let frame = setup(&lua, &host, &budget, &chunks, policy, limits).map_err(setup_error)?;
         *budget.time_budget.lock().unwrap_or_else(|p| p.into_inner()) = limits.callback_time_budget;
+        let frame_keys =
+            (lua.create_string("time").map_err(setup_error)?, lua.create_string("index").map_err(setup_error)?);
         let recipe = LuaRecipe {
             lua,
             on_frame: None,
             on_lost: None,
             on_found: None,
             frame,
+            frame_keys,
             budget,
             chunks,
             path: path.to_path_buf(),
@@ -506,10 +512,10 @@ impl LuaRecipe {
             let h = lock(&self.host);
             (h.frame_time(), h.frame_index())
         };
-        let frame = self.frame.clone();
+        let (frame, (time_key, index_key)) = (&self.frame, &self.frame_keys);
         self.run(Some(&f), || {
-            frame.raw_set("time", time)?;
-            frame.raw_set("index", index)?;
+            frame.raw_set(time_key, time)?;
+            frame.raw_set(index_key, index)?;
             f.call::<()>(frame)
         })
     }
