@@ -115,5 +115,22 @@ fn c3d_to_trc_round_trip_runs_to_the_same_positions() {
     let overridden = run_positions(&plain_path, Some("Z"), &dir.join("overridden.csv"));
     let d = max_difference(&from_c3d, &overridden);
     assert!(d <= SAME_M, "--up Z on the plain TRC differs from the C3D by {d} m");
+
+    // `primo convert --up Z` repairs such a file for good: the converted TRC records Z and solves
+    // as the C3D does, with no override.
+    let repaired_path = dir.join("repaired.trc");
+    let o = Command::new(env!("CARGO_BIN_EXE_primo"))
+        .current_dir(root())
+        .arg("convert")
+        .arg(&plain_path)
+        .arg(&repaired_path)
+        .args(["--up", "Z"])
+        .output()
+        .expect("primo convert runs");
+    assert!(o.status.success(), "primo convert: {}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(trc::read_trc(&repaired_path).expect("reads").up, UpAxis::Z);
+    let repaired = run_positions(&repaired_path, None, &dir.join("repaired.csv"));
+    let d = max_difference(&from_c3d, &repaired);
+    assert!(d <= SAME_M, "the TRC converted with --up Z differs from the C3D by {d} m");
     let _ = std::fs::remove_dir_all(&dir);
 }

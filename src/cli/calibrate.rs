@@ -60,6 +60,10 @@ pub struct CalibrateArgs {
     /// applied before the built-in tables and the automatic mapping.
     #[arg(long)]
     pub aliases: Option<PathBuf>,
+    /// The up axis of the calibration recording and the trial (X, Y or Z), overriding what their files
+    /// say or imply.
+    #[arg(long, value_parser = super::parse_up_arg)]
+    pub up: Option<crate::skeleton::UpAxis>,
     /// After calibrating, run the recipe on this motion trial with the calibrated model and print its
     /// marker RMS per frame and frames per second.
     #[arg(long)]
@@ -108,7 +112,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     let project = super::project_dir();
     let units = super::parse_units_arg(args.units.as_deref())?;
     let skeleton = super::load_skeleton_with_aliases(args.skeleton.as_deref(), units, args.aliases.as_deref())?;
-    let recording = recordings::read_markers(&args.recording, units)?;
+    let mut recording = recordings::read_markers(&args.recording, units)?;
+    if let Some(up) = args.up {
+        recording.up = up;
+    }
     let search_dirs = vec![project.join("scripts")];
     let mut recipe = Recipe::load(&args.recipe, &skeleton, &search_dirs)?;
     let frames = match &args.frames {
@@ -214,7 +221,10 @@ fn evaluate_trial(
     units: Option<f64>,
 ) -> anyhow::Result<()> {
     let project = super::project_dir();
-    let trial = recordings::read_markers(trial_path, units)?;
+    let mut trial = recordings::read_markers(trial_path, units)?;
+    if let Some(up) = args.up {
+        trial.up = up;
+    }
     let recipe = Recipe::load(&args.recipe, skeleton, &[project.join("scripts")])?;
     let options = SessionOptions {
         mode: Mode::Offline { iterations: args.iterations },

@@ -34,6 +34,10 @@ pub struct ConvertArgs {
     /// With --markers into CSV, also write each joint's orientation.
     #[arg(long)]
     pub orientations: bool,
+    /// The up axis of a marker input (X, Y or Z), overriding what its file says or implies; the
+    /// output records it (TRC: `up=` on line 1, CSV: `# up=`, C3D: POINT:Y_SCREEN).
+    #[arg(long, value_parser = super::parse_up_arg)]
+    pub up: Option<crate::skeleton::UpAxis>,
 }
 
 pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
@@ -88,7 +92,10 @@ pub fn run(args: ConvertArgs) -> anyhow::Result<()> {
                 args.input.display()
             );
         }
-        let rec = recordings::read_markers(&args.input, units)?;
+        let mut rec = recordings::read_markers(&args.input, units)?;
+        if let Some(up) = args.up {
+            rec.up = up;
+        }
         recordings::write_markers(&args.output, &rec)?;
         println!("wrote {} markers x {} frames to {}", rec.sensor_count(), rec.frame_count(), args.output.display());
     }

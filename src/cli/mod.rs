@@ -98,6 +98,11 @@ pub fn main() -> i32 {
     }
 }
 
+/// `--up X|Y|Z`, the up axis of a recording, overriding what its file says or implies.
+pub fn parse_up_arg(text: &str) -> Result<crate::skeleton::UpAxis, String> {
+    crate::recordings::parse_up_axis(text).ok_or_else(|| format!("'{text}' is not an up axis (X, Y or Z)"))
+}
+
 /// An error and its causes on one line, each said once: a cause whose text the line already holds
 /// (an error that prints its source, wrapped in a context that names it again) is left out, and so
 /// is a cause's leading `PATH: ` when the line already ends with that path.

@@ -44,7 +44,7 @@ pub struct RunArgs {
     pub aliases: Option<PathBuf>,
     /// The up axis of the recordings or the device (X, Y or Z), overriding what the file says or
     /// implies (C3D: POINT:Y_SCREEN; TRC: primo's `up=` field, else Y; CSV: `# up=`, else Z).
-    #[arg(long, value_parser = parse_up_arg)]
+    #[arg(long, value_parser = super::parse_up_arg)]
     pub up: Option<crate::skeleton::UpAxis>,
     /// Solve every frame until converged, stable or the iteration cap (the default).
     #[arg(long, conflicts_with = "online")]
@@ -364,10 +364,6 @@ fn declared_device(recipe_path: &Path, args: &RunArgs) -> anyhow::Result<Option<
 pub fn filter_arg(text: Option<&str>) -> anyhow::Result<Option<crate::filter::FilterConfig>> {
     text.map(|t| crate::filter::FilterSpec::parse(t).map(crate::filter::FilterConfig::all).map_err(anyhow::Error::from))
         .transpose()
-}
-
-fn parse_up_arg(text: &str) -> Result<crate::skeleton::UpAxis, String> {
-    recordings::parse_up_axis(text).ok_or_else(|| format!("'{text}' is not an up axis (X, Y or Z)"))
 }
 
 /// What one recording's run gives: the summary, wall time, notes (recipe errors, missing sensors) and
