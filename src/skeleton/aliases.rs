@@ -92,6 +92,7 @@
 //! assert_eq!(ron[0], ("sacroiliac".to_string(), "Bip01 Pelvis".to_string()));
 //! ```
 
+use super::file::place;
 use super::Skeleton;
 use std::path::{Path, PathBuf};
 
@@ -140,11 +141,6 @@ impl AliasError {
         }
         self
     }
-}
-
-/// `"PATH: "`, or nothing for text that came from no file.
-fn place(path: &Option<PathBuf>) -> String {
-    path.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default()
 }
 
 /// One built-in table: marker joints that must exist, and `(alias, candidate targets)` entries (the

@@ -101,8 +101,8 @@ impl SkeletonFileError {
     }
 }
 
-/// `"PATH: "`, or nothing for text that came from no file.
-fn place(path: &Option<PathBuf>) -> String {
+/// `"PATH: "`, or nothing for text that came from no file (the alias maps' errors use it too).
+pub(super) fn place(path: &Option<PathBuf>) -> String {
     path.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default()
 }
 
