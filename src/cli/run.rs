@@ -455,7 +455,8 @@ fn run_recording(
     let mut observer = CliObserver {
         bar,
         live: false,
-        calibration: (!rms_markers.is_empty()).then_some((&rms_markers[..], &*recording)),
+        calibration: (!rms_markers.is_empty())
+            .then(|| (crate::session::trial::MarkerRms::new(&session, &rms_markers, &recording), &*recording)),
         marker_rms: crate::calibrate::RmsStats::default(),
     };
     let options = LoopOptions { max_frames: Some(frames as u64), ..LoopOptions::default() };
@@ -630,15 +631,15 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
 struct CliObserver<'a> {
     bar: Option<indicatif::ProgressBar>,
     live: bool,
-    /// The calibrated markers and the recording they are measured on.
-    calibration: Option<(&'a [crate::calibrate::Marker], &'a Recording)>,
+    /// The calibrated markers' RMS and the recording they are measured on.
+    calibration: Option<(crate::session::trial::MarkerRms<'a>, &'a Recording)>,
     marker_rms: crate::calibrate::RmsStats,
 }
 
 impl LoopObserver for CliObserver<'_> {
     fn after_frame(&mut self, session: &mut Session, frame: &SensorFrame, _process_us: f64) -> anyhow::Result<()> {
-        if let Some((markers, recording)) = self.calibration {
-            self.marker_rms.push(crate::session::trial::frame_rms(session, markers, recording, frame.index as usize));
+        if let Some((rms, recording)) = &mut self.calibration {
+            self.marker_rms.push(rms.measure(session, recording, frame.index as usize).0);
         }
         if let Some(bar) = &self.bar {
             if frame.index % 16 == 0 {

@@ -2,14 +2,13 @@
 //! suspension of a callback that keeps running out of budget.
 //!
 //! The operation (Rhai) and instruction (Lua) budgets stop one endless loop, but a callback that
-//! loops on every frame would still spend its whole budget on every frame: about 13 ms for Lua's 20
-//! million instructions, far beyond the frame period of an online session, and minutes over a
-//! recording. [`Overruns`] therefore counts, per callback, the frames in a row on which it ran out
+//! loops on every frame would still spend its whole budget on every frame: longer than an online
+//! frame lasts, and many times the normal length of an offline run. [`Overruns`] therefore counts, per callback, the frames in a row on which it ran out
 //! of budget, and suspends it after [`Limits::suspend_after_overruns`] of them, until the recipe is
 //! reloaded (a reload builds a new [`Recipe`](super::Recipe), and with it a new count).
 //!
 //! [`Deadline`] is the time budget ([`Limits::callback_time_budget`]): the interpreters' progress
-//! hooks read it every few thousand operations, so that an online session can bound a callback by
+//! hooks read it at their regular checks, so that an online session can bound a callback by
 //! its frame period whatever the speed of the machine.
 
 use super::host::SensorEvent;

@@ -259,14 +259,15 @@ pub struct Limits {
     pub max_imports: usize,
     /// Wall-clock time per callback run (not the top level: a load may legitimately take longer
     /// than a frame); `None`: none. Checked every 256 operations (Rhai) or every
-    /// [`Limits::lua_hook_interval`] instructions (Lua), so a run may overshoot it by some microseconds. Online sessions tie it to the frame period
-    /// ([`Recipe::set_callback_time_budget`]); offline runs leave it off (see above).
+    /// [`Limits::lua_hook_interval`] instructions (Lua), so a run may overshoot it by what those
+    /// take. Online sessions tie it to the frame period ([`Recipe::set_callback_time_budget`]);
+    /// offline runs leave it off (see above).
     pub callback_time_budget: Option<Duration>,
     /// A callback that runs out of its budget (operations, instructions or time) on this many frames
     /// in a row is suspended until the recipe is reloaded; 0: never. A recipe's work varies little
     /// from frame to frame, so a callback that ran out three times in a row is looping, not having
-    /// one heavy frame, and a time budget missed once because the machine was busy is forgiven;
-    /// three overruns cost three budgets once instead of one on every frame.
+    /// one heavy frame, and a time budget missed once because the machine was busy is forgiven; the
+    /// loop then costs a few budgets once instead of one on every frame.
     pub suspend_after_overruns: u32,
 }
 

@@ -40,10 +40,8 @@ pub fn run_trial(
         trial,
         markers,
         all_idx: calibrate::sensor_indices(trial, markers),
-        counted,
-        idx: calibrate::sensor_indices(trial, counted),
+        counted: MarkerRms::new(session, counted, trial),
         window: (window.0 - slack, window.1 + slack),
-        fk: FkBuffer::new(&session.skeleton),
         stats: RmsStats::default(),
         solve_us: 0.0,
         solved: 0,
@@ -76,11 +74,9 @@ struct TrialObserver<'a> {
     trial: &'a Recording,
     markers: &'a [Marker],
     all_idx: Vec<Option<usize>>,
-    counted: &'a [Marker],
-    idx: Vec<Option<usize>>,
+    counted: MarkerRms<'a>,
     /// Seconds, inclusive, slack included.
     window: (f64, f64),
-    fk: FkBuffer,
     stats: RmsStats,
     solve_us: f64,
     solved: usize,
@@ -110,10 +106,7 @@ impl LoopObserver for TrialObserver<'_> {
             self.first_s = t;
         }
         self.last_s = t;
-        forward_kinematics(&session.skeleton, &session.posture, &mut self.fk);
-        let measured = calibrate::measured(self.trial, f, &self.idx);
-        let rms = calibrate::marker_rms_m(&self.fk, self.counted, &measured);
-        let n = measured.iter().filter(|m| m.is_some()).count();
+        let (rms, n) = self.counted.measure(session, self.trial, f);
         if let Some(r) = rms {
             self.rows.push_str(&format!("{f},{t:.6},{r:.6},{n}\n"));
         }
@@ -139,12 +132,32 @@ pub fn apply_for_run(
     Ok(result.markers.clone())
 }
 
-/// The marker RMS of the session's posture on frame `f` of the trial.
-pub fn frame_rms(session: &Session, markers: &[Marker], trial: &Recording, f: usize) -> Option<f64> {
-    if markers.is_empty() || f >= trial.frame_count() {
-        return None;
+/// The RMS of some markers against a recording, frame by frame, with the sensor lookup done once
+/// and one forward-kinematics buffer reused (it runs on every frame of a calibrated run).
+pub struct MarkerRms<'a> {
+    markers: &'a [Marker],
+    indices: Vec<Option<usize>>,
+    fk: FkBuffer,
+}
+
+impl<'a> MarkerRms<'a> {
+    pub fn new(session: &Session, markers: &'a [Marker], recording: &Recording) -> Self {
+        MarkerRms {
+            markers,
+            indices: calibrate::sensor_indices(recording, markers),
+            fk: FkBuffer::new(&session.skeleton),
+        }
     }
-    let mut fk = FkBuffer::new(&session.skeleton);
-    forward_kinematics(&session.skeleton, &session.posture, &mut fk);
-    calibrate::marker_rms_m(&fk, markers, &calibrate::measured(trial, f, &calibrate::sensor_indices(trial, markers)))
+
+    /// The RMS of the session's posture against frame `f` of `recording` (`None` when no marker was
+    /// seen, or past its end), and how many markers were seen.
+    pub fn measure(&mut self, session: &Session, recording: &Recording, f: usize) -> (Option<f64>, usize) {
+        if self.markers.is_empty() || f >= recording.frame_count() {
+            return (None, 0);
+        }
+        forward_kinematics(&session.skeleton, &session.posture, &mut self.fk);
+        let measured = calibrate::measured(recording, f, &self.indices);
+        let seen = measured.iter().filter(|m| m.is_some()).count();
+        (calibrate::marker_rms_m(&self.fk, self.markers, &measured), seen)
+    }
 }
