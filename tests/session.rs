@@ -400,3 +400,64 @@ fn offline_frames_converge_their_highest_level_past_the_cap() {
         }
     }
 }
+
+/// The file sinks write the same bytes on the writer thread as on the session's own thread: the
+/// BVH, the positions CSV and the glTF are identical, and the report differs only in the measured
+/// solve times. The clip is longer than a few batches so that records are recycled.
+#[test]
+fn writer_thread_writes_what_the_session_thread_writes() {
+    use primo::sinks::{gltf::GltfSink, BvhSink, Inline, PositionsCsv, RecordSink, ReportJson, WriterThread};
+    let skeleton = humanoid();
+    let sample = generate_clarinet(&skeleton, 3.0, 100.0, 11).expect("sample generates");
+    let names: Arc<[String]> = sample.recording.sensor_names.clone().into();
+    let dir = temp_dir("writer");
+    let files = |tag: &str| -> Vec<Box<dyn RecordSink + Send>> {
+        let path = |ext: &str| dir.join(format!("{tag}.{ext}"));
+        let up = primo::skeleton::UpAxis::Z;
+        vec![
+            Box::new(BvhSink::create(&path("bvh"), &skeleton, 100.0).expect("bvh")),
+            Box::new(PositionsCsv::create(&path("csv"), &skeleton, 100.0).expect("csv")),
+            Box::new(ReportJson::create(&path("json"), 100.0).expect("report").with_up(up)),
+            Box::new(GltfSink::create(&path("glb"), &skeleton, 100.0, up).expect("glb")),
+        ]
+    };
+    let run = |threaded: bool| {
+        let mut s = session(&skeleton, &root().join("scripts/clarinet.rhai"), false);
+        let tag = if threaded { "threaded" } else { "direct" };
+        if threaded {
+            s.add_sink(Box::new(WriterThread::spawn(files(tag), None).expect("writer starts")));
+        } else {
+            for sink in files(tag) {
+                s.add_sink(Box::new(Inline::new(sink)));
+            }
+        }
+        for f in 0..sample.recording.frame_count() {
+            s.process(&SensorFrame::from_recording(&sample.recording, &names, f)).expect("frame solves");
+        }
+        s.finish().expect("outputs complete");
+        let outputs: Vec<String> = s.sinks().flat_map(|k| k.outputs()).collect();
+        assert_eq!(outputs.len(), 4, "one summary line per file: {outputs:?}");
+    };
+    run(false);
+    run(true);
+    for ext in ["bvh", "csv", "glb"] {
+        let direct = std::fs::read(dir.join(format!("direct.{ext}"))).expect("direct output");
+        let threaded = std::fs::read(dir.join(format!("threaded.{ext}"))).expect("threaded output");
+        assert!(direct.len() > 1000, "{ext}: {} bytes", direct.len());
+        assert!(direct == threaded, "{ext}: the writer thread wrote other bytes");
+    }
+    let report = |tag: &str| {
+        let text = std::fs::read_to_string(dir.join(format!("{tag}.json"))).expect("report");
+        let mut v: serde_json::Value = serde_json::from_str(&text).expect("report parses");
+        for frame in v["frames"].as_array_mut().expect("frames") {
+            frame["time_us"] = serde_json::Value::Null;
+        }
+        v["summary"]["solve_time_us_mean"] = serde_json::Value::Null;
+        v
+    };
+    let (direct, threaded) = (report("direct"), report("threaded"));
+    assert_eq!(direct["frames"].as_array().map(|a| a.len()), Some(sample.recording.frame_count()));
+    assert!(direct["frames"][10]["constraints"][0]["goal_m"].is_array(), "the report has points");
+    assert_eq!(direct, threaded);
+    let _ = std::fs::remove_dir_all(&dir);
+}

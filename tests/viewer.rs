@@ -455,7 +455,9 @@ fn finished_run_frames_carry_the_live_constraint_points() {
     let mut session = clarinet_session(&skeleton, recording.up);
     let report_path = dir.join("run.json");
     // As `primo run --report` creates it: without the up axis, which it infers.
-    session.add_sink(Box::new(primo::sinks::ReportJson::create(&report_path, recording.rate_hz).expect("report")));
+    session.add_sink(Box::new(primo::sinks::Inline::new(
+        primo::sinks::ReportJson::create(&report_path, recording.rate_hz).expect("report"),
+    )));
     let log = Arc::new(std::sync::Mutex::new(LiveLog::default()));
     session.add_sink(Box::new(LiveRecorder { up: recording.up, log: log.clone() }));
     let names: Arc<[String]> = recording.sensor_names.clone().into();

@@ -9,7 +9,7 @@ use crate::script::Recipe;
 use crate::session::batch::{self, BatchPart, BatchRun, Shard};
 use crate::session::run_loop::{self, LoopEnd, LoopEvent, LoopObserver, LoopOptions};
 use crate::session::{Mode, Session, SessionOptions};
-use crate::sinks::{BvhSink, PositionsCsv, ReportJson, RunSummary};
+use crate::sinks::{BvhSink, PositionsCsv, RecordSink, ReportJson, RunSummary, WriterThread};
 use crate::skeleton::Skeleton;
 use crate::solver::SolverMode;
 use clap::Args;
@@ -151,32 +151,31 @@ fn add_osc_sink(args: &RunArgs, session: &mut Session) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The BVH, positions and report sinks that were asked for.
+/// The BVH, positions, report and glTF files that were asked for, written on one writer thread
+/// ([`WriterThread`]) while the next frames are solved.
 fn add_file_sinks(
     session: &mut Session,
     skeleton: &Skeleton,
     rate_hz: f64,
-    bvh: Option<&Path>,
-    positions: Option<&Path>,
-    report: Option<&Path>,
+    (bvh, positions, report): (Option<&Path>, Option<&Path>, Option<&Path>),
+    gltf: Option<&Path>,
 ) -> anyhow::Result<()> {
+    let mut sinks: Vec<Box<dyn RecordSink + Send>> = Vec::new();
     if let Some(p) = bvh {
-        session.add_sink(Box::new(BvhSink::create(p, skeleton, rate_hz)?));
+        sinks.push(Box::new(BvhSink::create(p, skeleton, rate_hz)?));
     }
     if let Some(p) = positions {
-        session.add_sink(Box::new(PositionsCsv::create(p, skeleton, rate_hz)?));
+        sinks.push(Box::new(PositionsCsv::create(p, skeleton, rate_hz)?));
     }
     if let Some(p) = report {
-        session.add_sink(Box::new(ReportJson::create(p, rate_hz)?.with_up(session.options.up)));
+        sinks.push(Box::new(ReportJson::create(p, rate_hz)?.with_up(session.options.up)));
     }
-    Ok(())
-}
-
-/// The `--gltf` sink, in the session's world (its up axis turned to glTF's +Y).
-fn add_gltf_sink(session: &mut Session, skeleton: &Skeleton, rate_hz: f64, path: Option<&Path>) -> anyhow::Result<()> {
-    if let Some(p) = path {
-        let up = session.options.up;
-        session.add_sink(Box::new(crate::sinks::gltf::GltfSink::create(p, skeleton, rate_hz, up)?));
+    if let Some(p) = gltf {
+        // In the session's world (its up axis turned to glTF's +Y).
+        sinks.push(Box::new(crate::sinks::gltf::GltfSink::create(p, skeleton, rate_hz, session.options.up)?));
+    }
+    if !sinks.is_empty() {
+        session.add_sink(Box::new(WriterThread::spawn(sinks, Some(session.options.up))?));
     }
     Ok(())
 }
@@ -421,8 +420,8 @@ fn run_recording(
     let rms_markers = super::calibrate::apply_for_run(&mut session, calibration.as_ref(), &recording)?;
     let skeleton = &session.skeleton.clone();
     let rate = if recording.rate_hz > 0.0 { recording.rate_hz } else { 100.0 };
-    add_file_sinks(&mut session, skeleton, rate, job.bvh.as_deref(), job.positions.as_deref(), job.report.as_deref())?;
-    add_gltf_sink(&mut session, skeleton, rate, args.gltf.as_deref())?;
+    let files = (job.bvh.as_deref(), job.positions.as_deref(), job.report.as_deref());
+    add_file_sinks(&mut session, skeleton, rate, files, args.gltf.as_deref())?;
     add_osc_sink(args, &mut session)?;
     let viewer = super::view::start_live(
         args.view.as_deref(),
@@ -470,7 +469,7 @@ fn run_recording(
     let marker_rms = observer.marker_rms;
     session.finish()?;
     let seconds = outcome.seconds;
-    let mut notes: Vec<String> = session.sinks().map(|s| s.describe()).collect();
+    let mut notes: Vec<String> = session.sinks().flat_map(|s| s.outputs()).collect();
     if let (Some(html), Some(report_path)) = (&job.html, &job.report) {
         let report = crate::plot::Report::from_path(report_path)?;
         // The BVH's postures go with the skeleton read from it (its joints have three rotations
@@ -568,15 +567,8 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         session.set_prior(prior)?;
     }
     // A live stream has no declared rate; 100 Hz sets the BVH frame time and the flush interval.
-    add_file_sinks(
-        &mut session,
-        &skeleton,
-        100.0,
-        args.bvh.as_deref(),
-        args.positions.as_deref(),
-        args.report.as_deref(),
-    )?;
-    add_gltf_sink(&mut session, &skeleton, 100.0, args.gltf.as_deref())?;
+    let files = (args.bvh.as_deref(), args.positions.as_deref(), args.report.as_deref());
+    add_file_sinks(&mut session, &skeleton, 100.0, files, args.gltf.as_deref())?;
     add_osc_sink(&args, &mut session)?;
     let viewer = super::view::start_live(args.view.as_deref(), &args.viewer, &mut session, 0.0, &uri)?;
     eprintln!("{}: {}", uri, device.describe());
@@ -602,7 +594,7 @@ fn run_device(args: RunArgs) -> anyhow::Result<()> {
         Path::new(&uri),
         &session.summary,
         seconds,
-        &session.sinks().map(|s| s.describe()).collect::<Vec<_>>(),
+        &session.sinks().flat_map(|s| s.outputs()).collect::<Vec<_>>(),
     );
     println!("  latency arrival to posture out: p50 {p50:.0} us, p99 {p99:.0} us, max {max:.0} us over {n} frames");
     let st = &session.stages;

@@ -31,7 +31,7 @@
 //! zeros, every length a multiple of 4) is written here: it is a few lines, where the `gltf` crate's
 //! `Glb` type would bring in the whole importer crate for them.
 
-use super::{FrameOut, Sink};
+use super::{FrameRecord, RecordSink};
 use crate::kinematics::{forward_kinematics, FkBuffer, Transform};
 use crate::posture::Posture;
 use crate::skeleton::{DofKind, Skeleton, UpAxis};
@@ -507,8 +507,8 @@ impl GltfSink {
     }
 }
 
-impl Sink for GltfSink {
-    fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
+impl RecordSink for GltfSink {
+    fn record(&mut self, o: &FrameRecord) -> anyhow::Result<()> {
         self.postures.push(o.posture.clone());
         Ok(())
     }

@@ -12,9 +12,15 @@
 //!   lacks its closing summary and [`repair_report`] closes it (`primo repair`, and `primo plot` and
 //!   `primo view` when they open such a file);
 //! - [`BvhSink`]: the BVH writer of [`crate::recordings::bvh`], whose frame count is patched in place.
+//!
+//! These file sinks are [`RecordSink`]s: they read only a [`FrameRecord`], an owned copy of the
+//! frame, so `primo run` runs them on a writer thread ([`WriterThread`]) while the next frame is
+//! solved; [`Inline`] runs one on the session's own thread. Sinks that need the live task set or
+//! must not lag the solve (OSC out, the viewer) are plain [`Sink`]s.
 
 pub mod gltf;
 pub mod osc;
+pub mod writer;
 
 use crate::kinematics::FkBuffer;
 use crate::posture::Posture;
@@ -27,6 +33,7 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+pub use writer::{ConstraintRecord, FrameRecord, WriterThread};
 
 /// How long a row may wait in memory before it is written (see the module docs); the BVH writer uses
 /// the same interval.
@@ -110,6 +117,85 @@ pub trait Sink {
     fn finish(&mut self) -> anyhow::Result<()>;
     /// A short description for the end-of-run summary.
     fn describe(&self) -> String;
+    /// The end-of-run summary's lines for this sink: one per output it writes.
+    fn outputs(&self) -> Vec<String> {
+        vec![self.describe()]
+    }
+}
+
+/// A file sink: it reads only what a [`FrameRecord`] holds, so it can run on the writer thread
+/// ([`writer::WriterThread`]) as well as on the session's own ([`Inline`]).
+pub trait RecordSink {
+    fn record(&mut self, frame: &FrameRecord) -> anyhow::Result<()>;
+    /// Completes the output (closing sections, final counts). Called once at the end of a session.
+    fn finish(&mut self) -> anyhow::Result<()>;
+    /// A short description for the end-of-run summary.
+    fn describe(&self) -> String;
+    /// Whether the sink reads [`FrameRecord::constraints`] (the report does; motion files do not).
+    fn wants_constraints(&self) -> bool {
+        false
+    }
+    /// The up axis the constraints' points are to be taken in, when the sink was told it.
+    fn up(&self) -> Option<UpAxis> {
+        None
+    }
+    /// The up axis inferred at the first frame when [`RecordSink::up`] was `None`: kept, so that
+    /// every frame's points are taken in the same world.
+    fn learn_up(&mut self, _up: UpAxis) {}
+}
+
+impl<T: RecordSink + ?Sized> RecordSink for Box<T> {
+    fn record(&mut self, frame: &FrameRecord) -> anyhow::Result<()> {
+        (**self).record(frame)
+    }
+    fn finish(&mut self) -> anyhow::Result<()> {
+        (**self).finish()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn wants_constraints(&self) -> bool {
+        (**self).wants_constraints()
+    }
+    fn up(&self) -> Option<UpAxis> {
+        (**self).up()
+    }
+    fn learn_up(&mut self, up: UpAxis) {
+        (**self).learn_up(up)
+    }
+}
+
+/// A file sink on the session's own thread (where [`writer::WriterThread`] would be in the way:
+/// a test that reads the file between frames). Each frame is copied into one reused record.
+pub struct Inline<S> {
+    pub sink: S,
+    record: FrameRecord,
+}
+
+impl<S: RecordSink> Inline<S> {
+    pub fn new(sink: S) -> Self {
+        Inline { sink, record: FrameRecord::default() }
+    }
+}
+
+impl<S: RecordSink> Sink for Inline<S> {
+    fn frame(&mut self, out: &FrameOut) -> anyhow::Result<()> {
+        let up = if self.sink.wants_constraints() {
+            let up = self.sink.up().unwrap_or_else(|| inferred_up(out.skeleton, out.fk));
+            self.sink.learn_up(up);
+            Some(up)
+        } else {
+            None
+        };
+        self.record.capture(out, up);
+        self.sink.record(&self.record)
+    }
+    fn finish(&mut self) -> anyhow::Result<()> {
+        self.sink.finish()
+    }
+    fn describe(&self) -> String {
+        self.sink.describe()
+    }
 }
 
 /// Decimals of the positions CSV (1 µm, and 1 µs for the time).
@@ -142,14 +228,14 @@ pub fn csv_name(name: &str) -> String {
     name.chars().map(|c| if c == ',' || c == '"' || c.is_whitespace() { '_' } else { c }).collect()
 }
 
-impl Sink for PositionsCsv {
-    fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
+impl RecordSink for PositionsCsv {
+    fn record(&mut self, o: &FrameRecord) -> anyhow::Result<()> {
         self.line.clear();
         self.line.push_str(itoa::Buffer::new().format(o.index));
         self.line.push(',');
         push_fixed(&mut self.line, o.time_s, POSITION_DECIMALS);
-        for j in 0..o.skeleton.joint_count() {
-            for v in o.fk.joint_position(j).to_array() {
+        for p in &o.joint_position_m {
+            for v in p.to_array() {
                 self.line.push(',');
                 push_fixed(&mut self.line, v, POSITION_DECIMALS);
             }
@@ -285,7 +371,7 @@ impl ReportJson {
 /// up axis points along the world's ([`crate::solver::align_up`]), so the root's rotation since the
 /// rest pose carries `skeleton.up` to the world's up, give or take the performer's lean, which snapping
 /// to the nearest axis removes. Used when the sink was not told the axis.
-fn inferred_up(skeleton: &Skeleton, fk: &FkBuffer) -> UpAxis {
+pub(crate) fn inferred_up(skeleton: &Skeleton, fk: &FkBuffer) -> UpAxis {
     if skeleton.joint_count() == 0 || fk.world_from_joint.is_empty() {
         return skeleton.up;
     }
@@ -327,10 +413,9 @@ struct FrameRow<'a> {
     time_us: f64,
 }
 
-/// The constraints of one frame, serialised as they are read from the solve report (no vector).
+/// The constraints of one frame, serialised from the record (no vector of rows).
 struct ConstraintRows<'a> {
-    out: &'a FrameOut<'a>,
-    up: UpAxis,
+    frame: &'a FrameRecord,
 }
 
 /// One constraint of a frame line (see [`ReportJson`]); non-finite numbers are written as `null`.
@@ -351,20 +436,18 @@ struct ConstraintRow<'a> {
 
 impl serde::Serialize for ConstraintRows<'_> {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        let o = self.out;
-        serializer.collect_seq(o.report.tasks.iter().map(|t| {
-            let task = o.tasks.get(t.handle);
-            // The same points as the live viewer's frames, at full precision before rounding.
-            let (goal, effector) =
-                task.map(|x| crate::tasks::points::constraint_points(x, o.fk, self.up)).unwrap_or((None, None));
+        let o = self.frame;
+        let none = writer::ConstraintRecord::default();
+        serializer.collect_seq(o.report.tasks.iter().enumerate().map(|(i, t)| {
+            let c = o.constraints.get(i).unwrap_or(&none);
             ConstraintRow {
                 active: t.active,
-                effector_m: report_point(effector),
-                goal_m: report_point(goal),
+                effector_m: report_point(c.effector_m),
+                goal_m: report_point(c.goal_m),
                 id: t.handle.to_bits(),
-                kind: task.map(|x| x.kind.kind_name()),
+                kind: c.kind,
                 level: t.priority,
-                name: task.and_then(|x| x.name.as_deref()),
+                name: c.name.as_deref(),
                 residual: t.residual.is_finite().then_some(t.residual),
                 within_tolerance: t.within_tolerance,
             }
@@ -372,13 +455,12 @@ impl serde::Serialize for ConstraintRows<'_> {
     }
 }
 
-impl Sink for ReportJson {
-    fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
-        self.summary.add(o.report);
-        let up = *self.up.get_or_insert_with(|| inferred_up(o.skeleton, o.fk));
+impl RecordSink for ReportJson {
+    fn record(&mut self, o: &FrameRecord) -> anyhow::Result<()> {
+        self.summary.add(&o.report);
         let frame = FrameRow {
             clamped_dofs: o.report.clamped_dofs.len(),
-            constraints: ConstraintRows { out: o, up },
+            constraints: ConstraintRows { frame: o },
             frame: o.index,
             generation: o.generation,
             iterations: o.report.iterations,
@@ -404,6 +486,15 @@ impl Sink for ReportJson {
     }
     fn describe(&self) -> String {
         format!("report           {}", self.out.path.display())
+    }
+    fn wants_constraints(&self) -> bool {
+        true
+    }
+    fn up(&self) -> Option<UpAxis> {
+        self.up
+    }
+    fn learn_up(&mut self, up: UpAxis) {
+        self.up.get_or_insert(up);
     }
 }
 
@@ -458,10 +549,10 @@ impl BvhSink {
     }
 }
 
-impl Sink for BvhSink {
-    fn frame(&mut self, o: &FrameOut) -> anyhow::Result<()> {
+impl RecordSink for BvhSink {
+    fn record(&mut self, o: &FrameRecord) -> anyhow::Result<()> {
         if let Some(w) = self.writer.as_mut() {
-            w.write_frame(o.posture)?;
+            w.write_frame(&o.posture)?;
         }
         Ok(())
     }
