@@ -7,6 +7,14 @@
 //! neutral pose) and turned from the source's up axis to the target's, on one level, with the
 //! target's joint limits and a weak attraction to its neutral pose below. Twist about a limb's own
 //! axis is not seen by joint positions; it is left to the neutral attraction.
+//!
+//! Two things keep that one-level solve on the right branch. The first frame starts from the
+//! neutral pose placed and turned as the source's hips and trunk are ([`retarget`]'s seed), and a
+//! frame that still misses by more than [`RESEED_ERROR_M`] (a cut in the clip, a bind-pose first
+//! frame metres from the motion) is solved again from that seed. And a joint that the two rigs
+//! place differently (further from its goal on the first frame than three times the median and
+//! 8 cm) is left out of the matching, since it would bend every frame towards it; the file's clip
+//! notes name it.
 
 use super::file::{ClipInfo, PriorData};
 use crate::kinematics::{forward_kinematics, FkBuffer};
@@ -84,9 +92,18 @@ pub fn build(
             let (skeleton, postures, source) = match &options.target {
                 None => (clip.skeleton.clone(), clip.postures.clone(), "own skeleton".to_string()),
                 Some(target) => {
-                    let (postures, matched) =
+                    let (postures, matched, fit) =
                         retarget(&clip, target).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-                    (target.clone(), postures, format!("retargeted ({matched} joints matched)"))
+                    let left_out: Vec<String> =
+                        fit.left_out.iter().map(|(n, e)| format!("{n} {:.1} cm off", e * 100.0)).collect();
+                    let source = format!(
+                        "retargeted ({matched} joints matched{}; worst joint {:.1} cm from its goal on average, {:.1} cm at most; {} frame(s) solved again from the body's placement)",
+                        if left_out.is_empty() { String::new() } else { format!(", left out: {}", left_out.join(", ")) },
+                        fit.mean_worst_m * 100.0,
+                        fit.max_worst_m * 100.0,
+                        fit.reseeded
+                    );
+                    (target.clone(), postures, source)
                 }
             };
             let info =
@@ -232,9 +249,9 @@ fn body_size(skeleton: &Skeleton) -> Option<f64> {
     (size > 1e-6).then_some(size)
 }
 
-/// Retargets a clip onto `target` (see the module documentation); returns the postures and how many
-/// joints were matched.
-pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, usize), String> {
+/// Retargets a clip onto `target` (see the module documentation); returns the postures, how many
+/// joints were matched and how well.
+pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, usize, RetargetFit), String> {
     let mut source = clip.skeleton.clone();
     apply_builtin_aliases(&mut source);
     let mut target = target.clone();
@@ -263,7 +280,7 @@ pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, u
     let source_up = crate::rig::guess_up_axis(&source, first);
     let turn = DQuat::from_rotation_arc(source_up.vector(), target.up.vector());
     let mut tasks = TaskSet::new();
-    let handles: Vec<_> = pairs
+    let mut handles: Vec<_> = pairs
         .iter()
         .map(|&(_, t)| {
             tasks.insert(
@@ -275,20 +292,168 @@ pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, u
     let mut solver = Solver::new();
     let mut posture = Posture::neutral(&target);
     let mut fk = FkBuffer::new(&source);
+    let mut fk_target = FkBuffer::new(&target);
     let mut out = Vec::with_capacity(clip.postures.len());
+    let mut fit = RetargetFit::default();
     for (f, p) in clip.postures.iter().enumerate() {
         forward_kinematics(&source, p, &mut fk);
+        let goal = |s: usize| turn * (fk.joint_position(s) * scale);
         for (&(s, _), &h) in pairs.iter().zip(&handles) {
             if let Some(TaskKind::Position { goal_m, .. }) = tasks.get_mut(h).map(|t| &mut t.kind) {
-                *goal_m = turn * (fk.joint_position(s) * scale);
+                *goal_m = goal(s);
             }
         }
         let params =
             SolverParams { max_iterations: if f == 0 { 200 } else { 20 }, up: target.up, ..SolverParams::default() };
-        solver.solve(&target, &mut tasks, &mut posture, &params);
+        if f == 0 {
+            seed_body(&source, &target, &fk, turn, scale, &mut posture);
+            let seeded = posture.clone();
+            solver.solve(&target, &mut tasks, &mut posture, &params);
+            // Joints the two rigs place differently (a thoracic joint 20 cm up the spine in one of
+            // them) would bend every frame towards them: they are left out, judged on this frame.
+            forward_kinematics(&target, &posture, &mut fk_target);
+            let errors: Vec<f64> = pairs.iter().map(|&(s, t)| fk_target.joint_position(t).distance(goal(s))).collect();
+            let mut sorted = errors.clone();
+            sorted.sort_by(f64::total_cmp);
+            let median = sorted[sorted.len() / 2];
+            let limit = (OUTLIER_FACTOR * median).max(OUTLIER_MIN_M);
+            for (i, e) in errors.iter().enumerate() {
+                if *e > limit {
+                    tasks.remove(handles[i]);
+                    fit.left_out.push((target.joint(pairs[i].1).name.clone(), *e));
+                }
+            }
+            if !fit.left_out.is_empty() {
+                let keep: Vec<bool> = errors.iter().map(|e| *e <= limit).collect();
+                let mut i = 0;
+                pairs.retain(|_| {
+                    i += 1;
+                    keep[i - 1]
+                });
+                let mut i = 0;
+                handles.retain(|_| {
+                    i += 1;
+                    keep[i - 1]
+                });
+                posture = seeded;
+            }
+        }
+        if f > 0 || !fit.left_out.is_empty() {
+            solver.solve(&target, &mut tasks, &mut posture, &params);
+        }
+        let mut worst = matched_error(&target, &pairs, &posture, &mut fk_target, goal);
+        // A frame the warm start cannot follow (a fast turn, a jump cut in the clip) starts again
+        // from the source's body placement rather than stay on a wrong branch.
+        if worst > RESEED_ERROR_M {
+            let mut reseeded = posture.clone();
+            seed_body(&source, &target, &fk, turn, scale, &mut reseeded);
+            let params = SolverParams { max_iterations: 200, ..params };
+            solver.solve(&target, &mut tasks, &mut reseeded, &params);
+            let again = matched_error(&target, &pairs, &reseeded, &mut fk_target, goal);
+            if again < worst {
+                posture = reseeded;
+                worst = again;
+                fit.reseeded += 1;
+            }
+        }
+        fit.add(worst);
         out.push(posture.clone());
     }
-    Ok((out, pairs.len()))
+    Ok((out, pairs.len(), fit))
+}
+
+/// A retargeted frame whose worst matched joint is further than this from its goal is solved again
+/// from the source's body placement ([`seed_body`]). Bodies of other proportions miss their goals
+/// by a few centimetres; a warm start on the wrong branch misses by decimetres.
+const RESEED_ERROR_M: f64 = 0.15;
+
+/// A matched joint further from its goal on the first frame than this many times the median of the
+/// matched joints, and than [`OUTLIER_MIN_M`], is left out of the matching.
+const OUTLIER_FACTOR: f64 = 3.0;
+const OUTLIER_MIN_M: f64 = 0.08;
+
+/// How well a retargeting matched: the worst matched joint's distance to its goal, per frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RetargetFit {
+    pub frames: usize,
+    pub mean_worst_m: f64,
+    pub max_worst_m: f64,
+    /// Frames solved again from the source's body placement.
+    pub reseeded: usize,
+    /// Joints left out of the matching, with their distance to the goal on the first frame.
+    pub left_out: Vec<(String, f64)>,
+}
+
+impl RetargetFit {
+    fn add(&mut self, worst_m: f64) {
+        self.frames += 1;
+        self.mean_worst_m += (worst_m - self.mean_worst_m) / self.frames as f64;
+        self.max_worst_m = self.max_worst_m.max(worst_m);
+    }
+}
+
+/// The largest distance from a matched target joint to its goal.
+fn matched_error(
+    target: &Skeleton,
+    pairs: &[(usize, usize)],
+    posture: &Posture,
+    fk: &mut FkBuffer,
+    goal: impl Fn(usize) -> DVec3,
+) -> f64 {
+    forward_kinematics(target, posture, fk);
+    pairs.iter().map(|&(s, t)| fk.joint_position(t).distance(goal(s))).fold(0.0, f64::max)
+}
+
+/// A body frame from the hips and the trunk: columns right (left hip to right hip), up (body root to
+/// skull base, made orthogonal to right) and their cross product. `None` without those joints.
+fn body_frame(skeleton: &Skeleton, fk: &FkBuffer, turn: DQuat, scale: f64) -> Option<(DVec3, glam::DMat3)> {
+    let at = |name: &str| skeleton.joint_index(name).map(|j| turn * (fk.joint_position(j) * scale));
+    let (root, head) = (at("humanoid_root")?, at("skullbase")?);
+    let (left, right) = (at("l_hip")?, at("r_hip")?);
+    let x = (right - left).try_normalize()?;
+    let up = head - root;
+    let y = (up - x * up.dot(x)).try_normalize()?;
+    Some((root, glam::DMat3::from_cols(x, y, x.cross(y))))
+}
+
+/// Puts the target in its neutral pose with its body root where the source's is, turned as the
+/// source's hips and trunk are, by solving the chain from the skeleton's root down to the body root
+/// alone. The one-level solve of all matched joints from the neutral pose facing the target's own
+/// front falls into a wrong branch when the performer faces elsewhere (a body bent forward and
+/// twisted to reach joints behind it), and the warm start then keeps it for the whole clip.
+fn seed_body(
+    source: &Skeleton,
+    target: &Skeleton,
+    source_fk: &FkBuffer,
+    turn: DQuat,
+    scale: f64,
+    posture: &mut Posture,
+) {
+    let neutral = Posture::neutral(target);
+    let mut fk = FkBuffer::new(target);
+    forward_kinematics(target, &neutral, &mut fk);
+    let Some((goal_root_m, goal_frame)) = body_frame(source, source_fk, turn, scale) else { return };
+    let Some((_, neutral_frame)) = body_frame(target, &fk, DQuat::IDENTITY, 1.0) else { return };
+    let body = target.joint_index("humanoid_root").unwrap_or(target.root());
+    let world_from_body_neutral = fk.world_from_joint[body].quat();
+    let turn_body = DQuat::from_mat3(&(goal_frame * neutral_frame.transpose()));
+    let mut tasks = TaskSet::new();
+    let recruit = crate::tasks::Recruiting::Joints(target.chain_to_root(body));
+    tasks.insert(
+        Task::new(TaskKind::position(body, DVec3::ZERO, goal_root_m))
+            .with_recruiting(recruit.clone())
+            .with_tolerance(1e-4),
+    );
+    tasks.insert(
+        Task::new(TaskKind::Orientation { effector: body, goal: (turn_body * world_from_body_neutral).normalize() })
+            .with_recruiting(recruit)
+            .with_tolerance(1e-4)
+            .with_max_step(0.5),
+    );
+    let mut seeded = neutral;
+    let params = SolverParams { max_iterations: 100, up: target.up, ..SolverParams::default() };
+    Solver::new().solve(target, &mut tasks, &mut seeded, &params);
+    *posture = seeded;
 }
 
 #[cfg(test)]

@@ -1,0 +1,66 @@
+//! Retargeting real clips onto the default humanoid (`primo prior build --skeleton humanoid`), on
+//! the corpus in `../shared/data/corpus`; skips, with a message, when it is absent.
+
+use primo::prior::build::{read_clip, retarget};
+use std::path::PathBuf;
+
+fn corpus_clip(name: &str) -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/corpus/ccrig").join(name);
+    if p.is_file() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} not found", p.display());
+        None
+    }
+}
+
+/// Two exports of the same rig (one with a floor-level root bone, one with the hips as root and a
+/// bind-pose first frame two metres from the walk that follows, facing away from the humanoid's
+/// front): on both, every frame's worst matched joint stays within a few centimetres of its goal
+/// (bodies of other proportions cannot do better), and a joint the rigs place differently is left
+/// out rather than bending the spine of every frame (before, it pulled every frame about 20 cm).
+#[test]
+fn corpus_clips_retarget_onto_the_humanoid_within_centimetres() {
+    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
+    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
+    for name in ["cmu_07_01_ccrig.bvh", "cmu_07_03_ccrig.bvh"] {
+        let Some(path) = corpus_clip(name) else { return };
+        let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
+        let (postures, matched, fit) = retarget(&clip, &humanoid).expect("retargets");
+        eprintln!("{name}: {matched} joints, fit {fit:?}");
+        assert_eq!(postures.len(), clip.postures.len());
+        assert!(matched >= 15, "{name}: {matched} joints matched");
+        assert!(fit.mean_worst_m < 0.07, "{name}: worst joint {:.3} m on average", fit.mean_worst_m);
+        assert!(fit.max_worst_m < 0.12, "{name}: worst joint {:.3} m on some frame", fit.max_worst_m);
+        assert!(fit.left_out.len() <= 2, "{name}: left out {:?}", fit.left_out);
+    }
+}
+
+/// The same bind-pose-first clip retargeted onto the humanoid and solved by `six_point` from the
+/// truth's sensors. The humanoid faces +Y; the performer faces half round from it. The first frame
+/// turns the body to the sensors before it solves (`solver::align::face_goals`); without that, the
+/// solve from the neutral pose settled in a twisted body with the feet (level 1) about a metre off,
+/// on every frame (MPJPE 70 to 90 cm on this clip).
+#[test]
+fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
+    let Some(path) = corpus_clip("cmu_07_03_ccrig.bvh") else { return };
+    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
+    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
+    let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
+    let (postures, _, _) = retarget(&clip, &humanoid).expect("retargets");
+    let truth = primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz };
+    let project = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let options = primo::eval::EvalOptions {
+        sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle".into(),
+        ..Default::default()
+    };
+    let result =
+        primo::eval::evaluate(&truth, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
+            .expect("evaluates");
+    let m = &result.prioritized;
+    eprintln!("six_point on the retargeted clip: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
+    let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
+    assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames");
+    assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
+    assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
+}
