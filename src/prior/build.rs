@@ -10,7 +10,7 @@
 //!
 //! Two things keep that one-level solve on the right branch. The first frame starts from the
 //! neutral pose placed and turned as the source's hips and trunk are ([`retarget`]'s seed), and a
-//! frame that still misses by more than [`RESEED_ERROR_M`] (a cut in the clip, a bind-pose first
+//! frame that still misses by more than 15 cm (a cut in the clip, a bind-pose first
 //! frame metres from the motion) is solved again from that seed. And a joint that the two rigs
 //! place differently (further from its goal on the first frame than three times the median and
 //! 8 cm) is left out of the matching, since it would bend every frame towards it; the file's clip

@@ -335,6 +335,17 @@ impl Session {
         if self.frames == 0 {
             params.max_iterations = params.max_iterations.max(self.options.first_frame_iterations);
             params.budget_us = None;
+            // A performer facing away from the skeleton's front: the body is turned to the sensors
+            // first (see `face_goals`), so the first solve does not settle in a twisted body.
+            if let Some(p) =
+                crate::solver::align::face_goals(&self.skeleton, &self.tasks, &mut self.posture, self.options.up)
+            {
+                self.messages.push(format!(
+                    "first frame: the body turned {:.0} deg and moved {:.2} m to face the sensors",
+                    p.yaw_rad.to_degrees(),
+                    p.moved_m
+                ));
+            }
         }
         self.solver.solve_into(&self.skeleton, &mut self.tasks, &mut self.posture, &params, &mut self.report);
         converge_highest_level(

@@ -488,7 +488,7 @@ pub fn write_glb(
 
 /// The `--gltf OUT.glb` sink. A GLB keeps each animation channel in one block, so it cannot grow
 /// frame by frame like the BVH: the postures are kept (one `Vec<f64>` a frame) and the file written
-/// at [`Sink::finish`]. A killed run leaves no glTF; `primo convert RUN.bvh RUN.glb` makes one from
+/// at [`RecordSink::finish`]. A killed run leaves no glTF; `primo convert RUN.bvh RUN.glb` makes one from
 /// the BVH, which survives.
 pub struct GltfSink {
     path: PathBuf,
