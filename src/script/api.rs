@@ -5,7 +5,9 @@
 //! [`super::defs`] writes the editor definitions from the same tables, so a function cannot exist in
 //! one language and not the other, or exist without documentation.
 
-use super::host::{self, Args, Host, HostResult};
+use super::host::Host;
+use super::math;
+use super::value::{Args, HostResult};
 
 /// A parameter or result type, as the documentation and the editor definitions name it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -459,7 +461,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("x", Ty::Num, ""), req("y", Ty::Num, ""), req("z", Ty::Num, "")],
         ret: Ty::Vec3,
         doc: "A vector (metres for positions).",
-        call: |_, a| host::m_vec3(a),
+        call: |_, a| math::m_vec3(a),
     },
     ApiFn {
         name: "quat",
@@ -467,7 +469,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("w", Ty::Num, ""), req("x", Ty::Num, ""), req("y", Ty::Num, ""), req("z", Ty::Num, "")],
         ret: Ty::Quat,
         doc: "A rotation from quaternion components (normalised).",
-        call: |_, a| host::m_quat(a),
+        call: |_, a| math::m_quat(a),
     },
     ApiFn {
         name: "quat_axis_angle",
@@ -475,7 +477,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("axis", Ty::Vec3, "rotation axis (normalised)"), req("angle", Ty::Num, "radians")],
         ret: Ty::Quat,
         doc: "A rotation about an axis.",
-        call: |_, a| host::m_quat_axis_angle(a),
+        call: |_, a| math::m_quat_axis_angle(a),
     },
     ApiFn {
         name: "lerp",
@@ -483,7 +485,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("a", Ty::Lerpable, ""), req("b", Ty::Lerpable, ""), req("t", Ty::Num, "0 gives a, 1 gives b")],
         ret: Ty::Lerpable,
         doc: "Linear interpolation of numbers or vectors; spherical for quaternions.",
-        call: |_, a| host::m_lerp(a),
+        call: |_, a| math::m_lerp(a),
     },
     ApiFn {
         name: "dot",
@@ -491,7 +493,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("a", Ty::Vec3, ""), req("b", Ty::Vec3, "")],
         ret: Ty::Num,
         doc: "Dot product.",
-        call: |_, a| host::m_dot(a),
+        call: |_, a| math::m_dot(a),
     },
     ApiFn {
         name: "cross",
@@ -499,7 +501,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("a", Ty::Vec3, ""), req("b", Ty::Vec3, "")],
         ret: Ty::Vec3,
         doc: "Cross product.",
-        call: |_, a| host::m_cross(a),
+        call: |_, a| math::m_cross(a),
     },
     ApiFn {
         name: "normalize",
@@ -507,7 +509,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("v", Ty::VecOrQuat, "")],
         ret: Ty::VecOrQuat,
         doc: "Unit vector (or quaternion); an error for a zero vector.",
-        call: |_, a| host::m_normalize(a),
+        call: |_, a| math::m_normalize(a),
     },
     ApiFn {
         name: "length",
@@ -515,7 +517,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("v", Ty::VecOrQuat, "")],
         ret: Ty::Num,
         doc: "Euclidean length.",
-        call: |_, a| host::m_length(a),
+        call: |_, a| math::m_length(a),
     },
     ApiFn {
         name: "distance",
@@ -523,7 +525,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("a", Ty::Vec3, ""), req("b", Ty::Vec3, "")],
         ret: Ty::Num,
         doc: "Distance between two points.",
-        call: |_, a| host::m_distance(a),
+        call: |_, a| math::m_distance(a),
     },
     ApiFn {
         name: "rotate",
@@ -531,7 +533,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("q", Ty::Quat, ""), req("v", Ty::Vec3, "")],
         ret: Ty::Vec3,
         doc: "The vector v rotated by q (the same as q * v).",
-        call: |_, a| host::m_rotate(a),
+        call: |_, a| math::m_rotate(a),
     },
     ApiFn {
         name: "inverse",
@@ -539,7 +541,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("q", Ty::Quat, "")],
         ret: Ty::Quat,
         doc: "The inverse rotation.",
-        call: |_, a| host::m_inverse(a),
+        call: |_, a| math::m_inverse(a),
     },
     ApiFn {
         name: "deg",
@@ -547,7 +549,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("radians", Ty::Num, "")],
         ret: Ty::Num,
         doc: "Radians to degrees.",
-        call: |_, a| host::m_deg(a),
+        call: |_, a| math::m_deg(a),
     },
     ApiFn {
         name: "rad",
@@ -555,7 +557,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("degrees", Ty::Num, "")],
         ret: Ty::Num,
         doc: "Degrees to radians.",
-        call: |_, a| host::m_rad(a),
+        call: |_, a| math::m_rad(a),
     },
     // ----- misc
     ApiFn {

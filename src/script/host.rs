@@ -25,6 +25,8 @@
 //! solve; with no ramp the activation is switched at once (the same convention as
 //! [`TaskSet::activate`]).
 
+use super::suggest::closest;
+use super::value::{finite_vec3, priority, unit_quat, weight, Args, HostError, HostResult, Value, MAX_PRIORITY};
 use super::RecipeSolverOptions;
 use crate::frame::SensorFrame;
 use crate::posture::Posture;
@@ -33,7 +35,6 @@ use crate::solver::SolverMode;
 use crate::tasks::{ComTarget, Recruiting, Task, TaskHandle, TaskKind, TaskSet};
 use glam::{DQuat, DVec3};
 use std::collections::HashMap;
-use std::fmt;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -47,205 +48,8 @@ pub(crate) fn lock(host: &SharedHost) -> MutexGuard<'_, Host> {
     host.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Largest priority level a recipe may ask for (levels are sorted, not allocated, so this only
-/// catches typos such as `set_priority(h, 10000000)`).
-pub const MAX_PRIORITY: i64 = 10_000;
 /// Log lines kept between two `take_logs` calls; older ones are dropped and counted.
 const MAX_LOG_LINES: usize = 1000;
-
-/// A script value as the host sees it, whatever the language.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Value {
-    Unit,
-    Bool(bool),
-    Int(i64),
-    Float(f64),
-    Str(String),
-    Vec3(DVec3),
-    Quat(DQuat),
-    /// A constraint handle: the script-level id.
-    Handle(u64),
-    /// `sensor(name)`: a goal source, bound with `set_goal`.
-    Sensor(String),
-    /// The frame object passed to `on_frame`.
-    Frame,
-    Array(Vec<Value>),
-    /// Named fields, sorted by name (Lua tables have no order; sorting keeps both languages equal).
-    Map(Vec<(String, Value)>),
-    /// A script value primo has no use for (a function, a closure, ...), by its type name.
-    Foreign(&'static str),
-}
-
-impl Value {
-    /// "a number", "a string", ... for messages.
-    pub fn describe(&self) -> String {
-        match self {
-            Value::Unit => "nothing (unit/nil)".into(),
-            Value::Bool(_) => "a boolean".into(),
-            Value::Int(_) | Value::Float(_) => "a number".into(),
-            Value::Str(_) => "a string".into(),
-            Value::Vec3(_) => "a vec3".into(),
-            Value::Quat(_) => "a quaternion".into(),
-            Value::Handle(_) => "a constraint handle".into(),
-            Value::Sensor(_) => "a sensor(...) goal".into(),
-            Value::Frame => "the frame".into(),
-            Value::Array(_) => "an array".into(),
-            Value::Map(_) => "a map".into(),
-            Value::Foreign(t) => format!("a {t}"),
-        }
-    }
-    fn as_f64(&self) -> Option<f64> {
-        match self {
-            Value::Int(i) => Some(*i as f64),
-            Value::Float(f) => Some(*f),
-            _ => None,
-        }
-    }
-}
-
-/// Numbers print the same in both languages (Rust's shortest round-trip form).
-impl fmt::Display for Value {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Value::Unit => write!(f, "()"),
-            Value::Bool(b) => write!(f, "{b}"),
-            Value::Int(i) => write!(f, "{i}"),
-            Value::Float(x) => write!(f, "{x}"),
-            Value::Str(s) => write!(f, "{s}"),
-            Value::Vec3(v) => write!(f, "{}", fmt_vec3(*v)),
-            Value::Quat(q) => write!(f, "{}", fmt_quat(*q)),
-            Value::Handle(id) => write!(f, "constraint #{id}"),
-            Value::Sensor(s) => write!(f, "sensor(\"{s}\")"),
-            Value::Frame => write!(f, "frame"),
-            Value::Array(items) => {
-                write!(f, "[")?;
-                for (i, v) in items.iter().enumerate() {
-                    if i > 0 {
-                        write!(f, ", ")?;
-                    }
-                    write!(f, "{v}")?;
-                }
-                write!(f, "]")
-            }
-            Value::Map(fields) => {
-                write!(f, "#{{")?;
-                for (i, (k, v)) in fields.iter().enumerate() {
-                    if i > 0 {
-                        write!(f, ", ")?;
-                    }
-                    write!(f, "{k}: {v}")?;
-                }
-                write!(f, "}}")
-            }
-            Value::Foreign(t) => write!(f, "<{t}>"),
-        }
-    }
-}
-
-pub fn fmt_vec3(v: DVec3) -> String {
-    format!("vec3({}, {}, {})", v.x, v.y, v.z)
-}
-pub fn fmt_quat(q: DQuat) -> String {
-    format!("quat({}, {}, {}, {})", q.w, q.x, q.y, q.z)
-}
-
-/// A message for the script, raised as a script error by the binding (which adds the place).
-#[derive(Debug, Clone, PartialEq)]
-pub struct HostError(pub String);
-
-impl fmt::Display for HostError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-pub type HostResult = Result<Value, HostError>;
-
-/// The arguments of one call, with typed accessors whose errors name the function and the parameter.
-pub struct Args<'a> {
-    pub func: &'static str,
-    pub names: &'a [&'static str],
-    pub values: &'a [Value],
-}
-
-impl<'a> Args<'a> {
-    /// The value of parameter `i`; `None` when absent or unit/nil (optional parameters).
-    pub fn opt(&self, i: usize) -> Option<&'a Value> {
-        match self.values.get(i) {
-            None | Some(Value::Unit) => None,
-            Some(v) => Some(v),
-        }
-    }
-    fn name(&self, i: usize) -> &'static str {
-        self.names.get(i).copied().unwrap_or("argument")
-    }
-    pub fn bad(&self, i: usize, expected: &str) -> HostError {
-        let got = self.values.get(i).map_or_else(|| "nothing".to_string(), Value::describe);
-        HostError(format!("{}: {} must be {expected}, got {got}", self.func, self.name(i)))
-    }
-    pub fn err(&self, msg: impl fmt::Display) -> HostError {
-        HostError(format!("{}: {msg}", self.func))
-    }
-    pub fn value(&self, i: usize, expected: &str) -> Result<&'a Value, HostError> {
-        self.opt(i).ok_or_else(|| self.bad(i, expected))
-    }
-    /// A finite number (integers are accepted where numbers are).
-    pub fn num(&self, i: usize) -> Result<f64, HostError> {
-        let x = self.value(i, "a number")?.as_f64().ok_or_else(|| self.bad(i, "a number"))?;
-        if x.is_finite() {
-            Ok(x)
-        } else {
-            Err(HostError(format!("{}: {} must be finite, got {x}", self.func, self.name(i))))
-        }
-    }
-    /// A number that may be NaN or infinite (math helpers compute like the language would).
-    pub fn any_num(&self, i: usize) -> Result<f64, HostError> {
-        self.value(i, "a number")?.as_f64().ok_or_else(|| self.bad(i, "a number"))
-    }
-    pub fn int(&self, i: usize) -> Result<i64, HostError> {
-        match self.value(i, "an integer")? {
-            Value::Int(n) => Ok(*n),
-            Value::Float(x) if x.fract() == 0.0 && x.abs() < 9.0e15 => Ok(*x as i64),
-            _ => Err(self.bad(i, "an integer")),
-        }
-    }
-    pub fn str(&self, i: usize) -> Result<&'a str, HostError> {
-        match self.value(i, "a string")? {
-            Value::Str(s) => Ok(s),
-            _ => Err(self.bad(i, "a string")),
-        }
-    }
-    pub fn vec3(&self, i: usize) -> Result<DVec3, HostError> {
-        match self.value(i, "a vec3")? {
-            Value::Vec3(v) => Ok(*v),
-            _ => Err(self.bad(i, "a vec3")),
-        }
-    }
-    pub fn quat(&self, i: usize) -> Result<DQuat, HostError> {
-        match self.value(i, "a quaternion")? {
-            Value::Quat(q) => Ok(*q),
-            _ => Err(self.bad(i, "a quaternion")),
-        }
-    }
-    pub fn handle(&self, i: usize) -> Result<u64, HostError> {
-        match self.opt(i) {
-            Some(Value::Handle(id)) => Ok(*id),
-            _ => {
-                let got = self.values.get(i).map_or_else(|| "nothing".to_string(), Value::describe);
-                Err(HostError(format!("{}: not a constraint handle (got {got})", self.func)))
-            }
-        }
-    }
-    /// An options map; absent, unit and an empty Lua table are all "no options".
-    pub fn map(&self, i: usize) -> Result<&'a [(String, Value)], HostError> {
-        match self.opt(i) {
-            None => Ok(&[]),
-            Some(Value::Map(m)) => Ok(m),
-            Some(Value::Array(a)) if a.is_empty() => Ok(&[]),
-            Some(_) => Err(self.bad(i, "a map of options")),
-        }
-    }
-}
 
 /// Messages one frame may queue with `osc_send`; more are dropped and counted (a runaway loop in a
 /// callback must not flood the network).
@@ -295,27 +99,6 @@ fn flatten_osc(a: &Args, v: &Value, out: &mut Vec<OscValue>, depth: usize) -> Re
             other.describe()
         ))),
     }
-}
-
-/// A finite vector, or an error naming `what`.
-fn finite_vec3(func: &str, what: &str, v: DVec3) -> Result<DVec3, HostError> {
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(HostError(format!("{func}: {what} {} is not finite; goals must be finite numbers", fmt_vec3(v))))
-    }
-}
-
-/// A unit quaternion from any finite non-zero one.
-fn unit_quat(func: &str, what: &str, q: DQuat) -> Result<DQuat, HostError> {
-    let len = q.length();
-    if !q.is_finite() || !len.is_finite() {
-        return Err(HostError(format!("{func}: {what} {} is not finite; goals must be finite numbers", fmt_quat(q))));
-    }
-    if len < 1e-12 {
-        return Err(HostError(format!("{func}: {what} is a zero quaternion")));
-    }
-    Ok(q / len)
 }
 
 /// What a constraint is, as far as validating calls on it goes.
@@ -1719,31 +1502,6 @@ fn unknown_option(func: &str, key: &str, allowed: &[&str], kind: Kind) -> HostEr
     }
 }
 
-fn priority(func: &str, v: &Value) -> Result<u32, HostError> {
-    let n = match v {
-        Value::Int(n) => *n,
-        Value::Float(x) if x.fract() == 0.0 && x.abs() < 1e9 => *x as i64,
-        _ => {
-            return Err(HostError(format!(
-                "{func}: priority must be an integer level (1 is highest), got {}",
-                v.describe()
-            )))
-        }
-    };
-    if !(1..=MAX_PRIORITY).contains(&n) {
-        return Err(HostError(format!("{func}: priority must be from 1 (highest) to {MAX_PRIORITY}, got {n}")));
-    }
-    Ok(n as u32)
-}
-
-fn weight(func: &str, v: &Value) -> Result<f64, HostError> {
-    match v.as_f64() {
-        Some(w) if w.is_finite() && w > 0.0 => Ok(w),
-        Some(w) => Err(HostError(format!("{func}: weight must be a finite number > 0, got {w}"))),
-        None => Err(HostError(format!("{func}: weight must be a number, got {}", v.describe()))),
-    }
-}
-
 fn set_offset(kind: &mut TaskKind, o: DVec3) {
     match kind {
         TaskKind::Position { local_offset_m, .. }
@@ -1843,133 +1601,5 @@ fn apply_change(set: &mut TaskSet, h: TaskHandle, change: &Change, missing: bool
         Change::Remove => {
             set.remove(h);
         }
-    }
-}
-
-/// The candidate closest to `name` by edit distance (case-insensitive), if it is close enough to be a
-/// plausible typo.
-pub fn closest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Option<&'a str> {
-    let lower = name.to_lowercase();
-    let mut best: Option<(usize, &str)> = None;
-    for c in candidates {
-        let candidate = c.to_lowercase();
-        // An abbreviation ("prio" for "priority") counts as one edit.
-        let d = if lower.len() >= 3 && candidate.starts_with(&lower) { 1 } else { edit_distance(&lower, &candidate) };
-        if best.is_none_or(|(bd, _)| d < bd) {
-            best = Some((d, c));
-        }
-    }
-    let limit = (name.chars().count() / 3).max(2);
-    best.filter(|(d, _)| *d <= limit).map(|(_, c)| c)
-}
-
-fn edit_distance(a: &str, b: &str) -> usize {
-    let a: Vec<char> = a.chars().collect();
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    let mut cur = vec![0; b.len() + 1];
-    for (i, ca) in a.iter().enumerate() {
-        cur[0] = i + 1;
-        for (j, cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != cb);
-            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    prev[b.len()]
-}
-
-// ----- math helpers (shared by both languages so results are identical bit for bit) ------------
-
-pub fn m_vec3(a: &Args) -> HostResult {
-    Ok(Value::Vec3(DVec3::new(a.any_num(0)?, a.any_num(1)?, a.any_num(2)?)))
-}
-pub fn m_quat(a: &Args) -> HostResult {
-    let q = DQuat::from_xyzw(a.num(1)?, a.num(2)?, a.num(3)?, a.num(0)?);
-    Ok(Value::Quat(unit_quat(a.func, "the quaternion", q)?))
-}
-pub fn m_quat_axis_angle(a: &Args) -> HostResult {
-    let axis = a.vec3(0)?;
-    let angle = a.num(1)?;
-    if !axis.is_finite() || axis.length() < 1e-12 {
-        return Err(a.err(format!("axis must be a finite non-zero vec3, got {}", fmt_vec3(axis))));
-    }
-    Ok(Value::Quat(DQuat::from_axis_angle(axis.normalize(), angle)))
-}
-pub fn m_lerp(a: &Args) -> HostResult {
-    let t = a.any_num(2)?;
-    match (a.value(0, "a number, vec3 or quaternion")?, a.value(1, "the same kind of value as a")?) {
-        (Value::Vec3(x), Value::Vec3(y)) => Ok(Value::Vec3(x.lerp(*y, t))),
-        (Value::Quat(x), Value::Quat(y)) => Ok(Value::Quat(x.slerp(*y, t))),
-        (x, y) => match (x.as_f64(), y.as_f64()) {
-            (Some(x), Some(y)) => Ok(Value::Float(x + (y - x) * t)),
-            _ => Err(a.err(format!(
-                "a and b must be two numbers, vec3s or quaternions, got {} and {}",
-                x.describe(),
-                y.describe()
-            ))),
-        },
-    }
-}
-pub fn m_dot(a: &Args) -> HostResult {
-    Ok(Value::Float(a.vec3(0)?.dot(a.vec3(1)?)))
-}
-pub fn m_cross(a: &Args) -> HostResult {
-    Ok(Value::Vec3(a.vec3(0)?.cross(a.vec3(1)?)))
-}
-pub fn m_normalize(a: &Args) -> HostResult {
-    match a.value(0, "a vec3 or quaternion")? {
-        Value::Vec3(v) => {
-            let len = v.length();
-            if len.is_finite() && len > 1e-12 {
-                Ok(Value::Vec3(*v / len))
-            } else {
-                Err(a.err(format!("cannot normalize {}", fmt_vec3(*v))))
-            }
-        }
-        Value::Quat(q) => Ok(Value::Quat(unit_quat(a.func, "the quaternion", *q)?)),
-        _ => Err(a.bad(0, "a vec3 or quaternion")),
-    }
-}
-pub fn m_length(a: &Args) -> HostResult {
-    match a.value(0, "a vec3 or quaternion")? {
-        Value::Vec3(v) => Ok(Value::Float(v.length())),
-        Value::Quat(q) => Ok(Value::Float(q.length())),
-        _ => Err(a.bad(0, "a vec3 or quaternion")),
-    }
-}
-pub fn m_distance(a: &Args) -> HostResult {
-    Ok(Value::Float(a.vec3(0)?.distance(a.vec3(1)?)))
-}
-pub fn m_rotate(a: &Args) -> HostResult {
-    Ok(Value::Vec3(a.quat(0)? * a.vec3(1)?))
-}
-pub fn m_deg(a: &Args) -> HostResult {
-    Ok(Value::Float(a.any_num(0)?.to_degrees()))
-}
-pub fn m_rad(a: &Args) -> HostResult {
-    Ok(Value::Float(a.any_num(0)?.to_radians()))
-}
-pub fn m_inverse(a: &Args) -> HostResult {
-    Ok(Value::Quat(a.quat(0)?.inverse()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn closest_name_suggests_typos_only() {
-        let names = ["l_wrist", "r_wrist", "skullbase"];
-        assert_eq!(closest("lwrist", names.iter().copied()), Some("l_wrist"));
-        assert_eq!(closest("L_WRIST", names.iter().copied()), Some("l_wrist"));
-        assert_eq!(closest("pelvis", names.iter().copied()), None);
-    }
-
-    #[test]
-    fn edit_distance_counts_edits() {
-        assert_eq!(edit_distance("kitten", "sitting"), 3);
-        assert_eq!(edit_distance("", "abc"), 3);
-        assert_eq!(edit_distance("abc", "abc"), 0);
     }
 }

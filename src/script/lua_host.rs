@@ -32,7 +32,8 @@
 
 use super::api::{self, ApiFn};
 use super::budget::{fmt_budget, Deadline};
-use super::host::{fmt_quat, fmt_vec3, lock, Args, HostResult, SensorEvent, SharedHost, Value};
+use super::host::{lock, SensorEvent, SharedHost};
+use super::value::{fmt_quat, fmt_vec3, Args, HostResult, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
 use mlua::chunk::ChunkMode;

@@ -71,7 +71,10 @@ pub mod defs;
 pub mod host;
 mod imports;
 mod lua_host;
+mod math;
 mod rhai_host;
+mod suggest;
+pub mod value;
 pub mod watch;
 
 pub use budget::Callback;
@@ -540,13 +543,13 @@ impl Recipe {
     /// The session's task of a named constraint (after `install`).
     pub fn task_handle(&self, name: &str) -> Option<TaskHandle> {
         let mut h = lock(&self.host);
-        let id = h.constraint(&host::Args {
+        let id = h.constraint(&value::Args {
             func: "task_handle",
             names: &["name"],
-            values: &[host::Value::Str(name.into())],
+            values: &[value::Value::Str(name.into())],
         });
         match id {
-            Ok(host::Value::Handle(id)) => h.task_handle(id),
+            Ok(value::Value::Handle(id)) => h.task_handle(id),
             _ => None,
         }
     }

@@ -26,7 +26,8 @@
 
 use super::api::{self, ApiFn};
 use super::budget::{fmt_budget, Callback, Deadline};
-use super::host::{self, fmt_quat, fmt_vec3, lock, Args, SensorEvent, SharedHost, Value};
+use super::host::{lock, SensorEvent, SharedHost};
+use super::value::{fmt_quat, fmt_vec3, Args, HostResult, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
 use rhai::{
@@ -180,18 +181,26 @@ fn register_fast_paths(engine: &mut Engine, host: &SharedHost) {
         lock(&h).sensor_orientation(&name).map_or(Dynamic::UNIT, Dynamic::from)
     });
     // Maths need no host: the same helper functions, called without locking it.
-    let math =
-        |name: &'static str, f: fn(&Args) -> host::HostResult, names: &'static [&'static str], values: &[Value]| {
-            f(&Args { func: name, names, values }).map(from_value).map_err(|e| script_error(e.0))
-        };
+    let math = |name: &'static str, f: fn(&Args) -> HostResult, names: &'static [&'static str], values: &[Value]| {
+        f(&Args { func: name, names, values }).map(from_value).map_err(|e| script_error(e.0))
+    };
     engine.register_fn("quat_axis_angle", move |axis: DVec3, angle: f64| {
-        math("quat_axis_angle", host::m_quat_axis_angle, &["axis", "angle"], &[Value::Vec3(axis), Value::Float(angle)])
+        math(
+            "quat_axis_angle",
+            super::math::m_quat_axis_angle,
+            &["axis", "angle"],
+            &[Value::Vec3(axis), Value::Float(angle)],
+        )
     });
     engine.register_fn("rotate", move |q: DQuat, v: DVec3| {
-        math("rotate", host::m_rotate, &["q", "v"], &[Value::Quat(q), Value::Vec3(v)])
+        math("rotate", super::math::m_rotate, &["q", "v"], &[Value::Quat(q), Value::Vec3(v)])
     });
-    engine.register_fn("rad", move |degrees: f64| math("rad", host::m_rad, &["degrees"], &[Value::Float(degrees)]));
-    engine.register_fn("deg", move |radians: f64| math("deg", host::m_deg, &["radians"], &[Value::Float(radians)]));
+    engine.register_fn("rad", move |degrees: f64| {
+        math("rad", super::math::m_rad, &["degrees"], &[Value::Float(degrees)])
+    });
+    engine.register_fn("deg", move |radians: f64| {
+        math("deg", super::math::m_deg, &["radians"], &[Value::Float(radians)])
+    });
 }
 
 /// Serves `import "lib/x"` from the allowed folders only, each file once per recipe.
@@ -623,7 +632,7 @@ fn message_of(e: &EvalAltResult, limits: &Limits) -> String {
         EvalAltResult::ErrorFunctionNotFound(sig, _) => {
             let name = sig.split([' ', '(']).next().unwrap_or(sig);
             let known = api::FUNCTIONS.iter().map(|f| f.name).chain(["on_frame", "print", "debug"]);
-            let hint = match host::closest(name, known) {
+            let hint = match super::suggest::closest(name, known) {
                 Some(s) if s != name => format!(" (did you mean '{s}'?)"),
                 Some(_) => " (wrong number or types of arguments)".to_string(),
                 None => String::new(),
