@@ -777,7 +777,7 @@ fn osc_send_queues_flattened_messages() {
         let frame = SensorFrame { index: 7, time_s: 0.07, names: Arc::from(Vec::<String>::new()), samples: vec![] };
         recipe.on_frame(&frame, &mut tasks, &skel).unwrap_or_else(|e| panic!("{lang}: {e}"));
         let out: Vec<OscOutgoing> = recipe.take_osc();
-        assert_eq!(out.len(), primo::script::host::MAX_OSC_PER_FRAME, "{lang}");
+        assert_eq!(out.len(), primo::script::MAX_OSC_PER_FRAME, "{lang}");
         assert_eq!(out[0].address, "/a");
         assert_eq!(
             out[0].values,

@@ -391,7 +391,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("name", Ty::Str, "the name given with opts.name")],
         ret: Ty::Handle,
         doc: "The handle of a named constraint: the way to reach constraints from on_frame (Rhai functions do not see top-level variables).",
-        call: |h, a| h.constraint(a),
+        call: |h, a| h.registry.constraint(a),
     },
     // ----- sensors
     ApiFn {
@@ -408,7 +408,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("alias", Ty::Str, "the name the recipe uses"), req("sensor", Ty::Str, "the device's name for it")],
         ret: Ty::Unit,
         doc: "Declares another name for a sensor.",
-        call: |h, a| h.sensor_alias(a),
+        call: |h, a| h.frame.sensor_alias(a),
     },
     ApiFn {
         name: "filter",
@@ -419,7 +419,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         ],
         ret: Ty::Unit,
         doc: "Filters a sensor before the recipe sees it: one_euro (causal, every frame; mincutoff Hz, beta, dcutoff Hz) or lowpass (zero-phase Butterworth over the whole recording, offline runs only; cutoff Hz). primo run/eval --filter replaces these rules. See docs/filters.md.",
-        call: |h, a| h.filter_opts(a),
+        call: |h, a| h.declared.filter_opts(a),
     },
     ApiFn {
         name: "device",
@@ -427,7 +427,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("uri", Ty::Str, "for example \"replay:walk.c3d\"")],
         ret: Ty::Unit,
         doc: "Declares the device the recipe expects (the session decides whether to use it).",
-        call: |h, a| h.device(a),
+        call: |h, a| h.declared.device(a),
     },
     // ----- solver
     ApiFn {
@@ -436,7 +436,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("options", Ty::SolverOpts, "mode (\"prioritized\" or \"baseline\"), iterations, tolerance, damping, budget_us")],
         ret: Ty::Unit,
         doc: "Solver settings for this recipe.",
-        call: |h, a| h.solver_opts(a),
+        call: |h, a| h.declared.solver_opts(a),
     },
     ApiFn {
         name: "prior",
@@ -444,7 +444,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[opt("options", Ty::PriorOpts, "priority, weight, model (\"knn\" or \"ridge\"), k, smoothing, contacts")],
         ret: Ty::Unit,
         doc: "Fills what no sensor decides from a pose prior learned from real motion (primo run/eval --prior FILE): planted feet held at level priority, the predicted posture as joint targets at priority + 1 (priority without contacts). Place it below every sensor constraint. Without --prior the recipe runs as if the call were absent (one warning). See docs/prior.md.",
-        call: |h, a| h.prior_opts(a),
+        call: |h, a| h.declared.prior_opts(a),
     },
     ApiFn {
         name: "calibrate",
@@ -452,7 +452,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[opt("options", Ty::CalibrateOpts, "recording, frames [first, last], scale, offsets, rounds")],
         ret: Ty::Unit,
         doc: "Calibrates before the first solved frame: marker offsets of the sensor-bound position constraints (and segment scales with scale: true) from frames of the calibration trial (primo run --calibration FILE, else options.recording, else the trial itself). See docs/calibration.md.",
-        call: |h, a| h.calibrate_opts(a),
+        call: |h, a| h.declared.calibrate_opts(a),
     },
     // ----- math
     ApiFn {
@@ -566,7 +566,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         params: &[req("message", Ty::Any, "any values (up to 16), joined by spaces; printed by the session")],
         ret: Ty::Unit,
         doc: "Adds a line to the recipe's log (print does the same).",
-        call: |h, a| h.log(a),
+        call: |h, a| h.outbox.log(a),
     },
     ApiFn {
         name: "has_joint",
@@ -593,7 +593,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         ],
         ret: Ty::Unit,
         doc: "Queues an OSC message, sent after the frame is solved to the session's --osc-out target (32-bit floats; vec3 as x y z, quaternion as w x y z).",
-        call: |h, a| h.osc_send(a),
+        call: |h, a| h.outbox.osc_send(a),
     },
 ];
 
@@ -606,7 +606,7 @@ pub static FRAME_METHODS: &[ApiFn] = &[
         params: &[req("name", Ty::Str, "sensor name or alias, case-insensitive")],
         ret: Ty::MaybeVec3,
         doc: "The sensor's position in this frame, or unit/nil when its sample is missing.",
-        call: |h, a| h.frame_sensor(a),
+        call: |h, a| h.frame.frame_sensor(a),
     },
     ApiFn {
         name: "has",
@@ -614,7 +614,7 @@ pub static FRAME_METHODS: &[ApiFn] = &[
         params: &[req("name", Ty::Str, "sensor name or alias")],
         ret: Ty::Bool,
         doc: "Whether the sensor was seen in this frame.",
-        call: |h, a| h.frame_has(a),
+        call: |h, a| h.frame.frame_has(a),
     },
     ApiFn {
         name: "orientation",
@@ -622,7 +622,7 @@ pub static FRAME_METHODS: &[ApiFn] = &[
         params: &[req("name", Ty::Str, "sensor name or alias")],
         ret: Ty::MaybeQuat,
         doc: "The sensor's orientation (world from sensor), or unit/nil when missing or not measured.",
-        call: |h, a| h.frame_orientation(a),
+        call: |h, a| h.frame.frame_orientation(a),
     },
 ];
 

@@ -11,7 +11,7 @@
 //! hooks read it at their regular checks, so that an online session can bound a callback by
 //! its frame period whatever the speed of the machine.
 
-use super::host::SensorEvent;
+use super::frame_view::SensorEvent;
 use super::{Limits, RecipeError, RecipeErrorKind};
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};

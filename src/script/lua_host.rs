@@ -32,7 +32,8 @@
 
 use super::api::{self, ApiFn};
 use super::budget::{fmt_budget, Deadline};
-use super::host::{lock, SensorEvent, SharedHost};
+use super::frame_view::SensorEvent;
+use super::host::{lock, SharedHost};
 use super::value::{fmt_quat, fmt_vec3, Args, HostResult, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
@@ -511,7 +512,7 @@ impl LuaRecipe {
         let Some(f) = self.on_frame.clone() else { return Ok(()) };
         let (time, index) = {
             let h = lock(&self.host);
-            (h.frame_time(), h.frame_index())
+            (h.frame.time_s(), h.frame.index())
         };
         let (frame, (time_key, index_key)) = (&self.frame, &self.frame_keys);
         self.run(Some(&f), || {
@@ -602,7 +603,7 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
     let (h, t, names) = (host.clone(), types.clone(), constraint.param_names());
     let func = lua.create_function(move |lua, name: mlua::LuaString| {
         let id = match name.to_str() {
-            Ok(name) => lock(&h).constraint_id(&name),
+            Ok(name) => lock(&h).registry.constraint_id(&name),
             // Not UTF-8: the generic lookup, with the name as the generic path would read it.
             Err(_) => {
                 let values = [Value::Str(name.to_string_lossy())];
@@ -626,15 +627,15 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
                 if let Ok(name) = s.to_str() {
                     let mut host = lock(&h);
                     match m.name {
-                        "sensor" => match host.sensor_position(&name) {
+                        "sensor" => match host.frame.sensor_position(&name) {
                             Some(v) => out.extend([v.x, v.y, v.z].map(LuaValue::Number)),
                             None => out.push_back(LuaValue::Nil),
                         },
-                        "orientation" => match host.sensor_orientation(&name) {
+                        "orientation" => match host.frame.sensor_orientation(&name) {
                             Some(q) => out.extend([q.w, q.x, q.y, q.z].map(LuaValue::Number)),
                             None => out.push_back(LuaValue::Nil),
                         },
-                        "has" => out.push_back(LuaValue::Boolean(host.sensor_present(&name))),
+                        "has" => out.push_back(LuaValue::Boolean(host.frame.sensor_present(&name))),
                         _ => {}
                     }
                     if !out.is_empty() {
@@ -692,7 +693,7 @@ fn setup(
                 .iter()
                 .map(|a| to_value(&t, a, 0).map_or_else(|_| "<table>".to_string(), |v| v.to_string()))
                 .collect();
-            lock(&h).push_log(line.join("\t"));
+            lock(&h).outbox.push_log(line.join("\t"));
             Ok(())
         })?,
     )?;

@@ -67,25 +67,32 @@
 
 pub mod api;
 mod budget;
+mod declarations;
 pub mod defs;
+mod frame_view;
 pub mod host;
 mod imports;
+mod joints;
 mod lua_host;
 mod math;
+mod outbox;
+mod registry;
 mod rhai_host;
 mod suggest;
 pub mod value;
 pub mod watch;
 
 pub use budget::Callback;
-pub use host::{MissingCount, OscOutgoing, OscValue};
+pub use outbox::{OscOutgoing, OscValue, MAX_OSC_PER_FRAME};
+pub use registry::MissingCount;
 pub use watch::{LiveRecipe, RecipeWatcher, ReloadOutcome};
 
 use crate::frame::SensorFrame;
 use crate::skeleton::Skeleton;
 use crate::solver::SolverMode;
 use crate::tasks::{TaskHandle, TaskSet};
-use host::{lock, Host, SensorEvent, SharedHost};
+use frame_view::SensorEvent;
+use host::{lock, Host, SharedHost};
 pub(crate) use imports::ImportPolicy;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -426,24 +433,24 @@ impl Recipe {
     /// Copies what the script declared out of the host (after the top level and every frame).
     fn sync(&mut self) {
         let mut h = lock(&self.host);
-        if self.solver_options != h.solver {
-            self.solver_options = h.solver.clone();
+        if self.solver_options != h.declared.solver {
+            self.solver_options = h.declared.solver.clone();
         }
         if h.files_changed {
             self.files.clone_from(&h.files);
             h.files_changed = false;
         }
-        if self.devices != h.devices {
-            self.devices.clone_from(&h.devices);
+        if self.devices != h.declared.devices {
+            self.devices.clone_from(&h.declared.devices);
         }
-        if self.aliases != h.aliases {
-            self.aliases.clone_from(&h.aliases);
+        if self.aliases != h.frame.aliases() {
+            self.aliases = h.frame.aliases().to_vec();
         }
-        if self.calibration != h.calibration {
-            self.calibration.clone_from(&h.calibration);
+        if self.calibration != h.declared.calibration {
+            self.calibration.clone_from(&h.declared.calibration);
         }
-        if self.filters != h.filters {
-            self.filters.clone_from(&h.filters);
+        if self.filters != h.declared.filters {
+            self.filters.clone_from(&h.declared.filters);
         }
     }
 
@@ -538,18 +545,18 @@ impl Recipe {
     }
     /// Names of the live named constraints, in creation order.
     pub fn constraint_names(&self) -> Vec<String> {
-        lock(&self.host).constraint_names()
+        lock(&self.host).registry.constraint_names()
     }
     /// The session's task of a named constraint (after `install`).
     pub fn task_handle(&self, name: &str) -> Option<TaskHandle> {
-        let mut h = lock(&self.host);
-        let id = h.constraint(&value::Args {
+        let h = lock(&self.host);
+        let id = h.registry.constraint(&value::Args {
             func: "task_handle",
             names: &["name"],
             values: &[value::Value::Str(name.into())],
         });
         match id {
-            Ok(value::Value::Handle(id)) => h.task_handle(id),
+            Ok(value::Value::Handle(id)) => h.registry.task_handle(id),
             _ => None,
         }
     }
@@ -596,7 +603,7 @@ impl Recipe {
     }
     /// Per sensor-bound constraint: how many frames its sensor was missing.
     pub fn missing_frames(&self) -> Vec<MissingCount> {
-        lock(&self.host).missing_frames()
+        lock(&self.host).registry.missing_frames()
     }
     /// Devices declared with `device(uri)`.
     pub fn declared_devices(&self) -> &[String] {
@@ -608,7 +615,7 @@ impl Recipe {
     }
     /// (session task, sensor) of every constraint whose goal follows a sensor, after `install`.
     pub fn sensor_bindings(&self) -> Vec<(TaskHandle, String)> {
-        lock(&self.host).sensor_bindings()
+        lock(&self.host).registry.sensor_bindings()
     }
     /// Aliases declared with `sensor_alias(alias, sensor)`: (alias, sensor).
     pub fn sensor_aliases(&self) -> &[(String, String)] {
@@ -616,11 +623,11 @@ impl Recipe {
     }
     /// Lines from `log(...)` and `print(...)` since the last call.
     pub fn take_logs(&mut self) -> Vec<String> {
-        lock(&self.host).take_logs()
+        lock(&self.host).outbox.take_logs()
     }
     /// Messages queued by `osc_send` since the last call.
-    pub fn take_osc(&mut self) -> Vec<host::OscOutgoing> {
-        lock(&self.host).take_osc()
+    pub fn take_osc(&mut self) -> Vec<OscOutgoing> {
+        lock(&self.host).outbox.take_osc()
     }
 }
 

@@ -26,7 +26,8 @@
 
 use super::api::{self, ApiFn};
 use super::budget::{fmt_budget, Callback, Deadline};
-use super::host::{lock, SensorEvent, SharedHost};
+use super::frame_view::SensorEvent;
+use super::host::{lock, SharedHost};
 use super::value::{fmt_quat, fmt_vec3, Args, HostResult, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
@@ -163,7 +164,7 @@ fn register_fast_paths(engine: &mut Engine, host: &SharedHost) {
     // raises the error.
     let h = host.clone();
     engine.register_fn("constraint", move |name: ImmutableString| {
-        if let Some(id) = lock(&h).constraint_id(&name) {
+        if let Some(id) = lock(&h).registry.constraint_id(&name) {
             return Ok(Dynamic::from(Handle(id)));
         }
         call_values(&h, constraint, &["name"], &[Value::Str(name.to_string())])
@@ -172,13 +173,13 @@ fn register_fast_paths(engine: &mut Engine, host: &SharedHost) {
     // signature); any other argument still reaches the host's message.
     let h = host.clone();
     engine.register_fn("sensor", move |_: &mut FrameRef, name: ImmutableString| {
-        lock(&h).sensor_position(&name).map_or(Dynamic::UNIT, Dynamic::from)
+        lock(&h).frame.sensor_position(&name).map_or(Dynamic::UNIT, Dynamic::from)
     });
     let h = host.clone();
-    engine.register_fn("has", move |_: &mut FrameRef, name: ImmutableString| lock(&h).sensor_present(&name));
+    engine.register_fn("has", move |_: &mut FrameRef, name: ImmutableString| lock(&h).frame.sensor_present(&name));
     let h = host.clone();
     engine.register_fn("orientation", move |_: &mut FrameRef, name: ImmutableString| {
-        lock(&h).sensor_orientation(&name).map_or(Dynamic::UNIT, Dynamic::from)
+        lock(&h).frame.sensor_orientation(&name).map_or(Dynamic::UNIT, Dynamic::from)
     });
     // Maths need no host: the same helper functions, called without locking it.
     let math = |name: &'static str, f: fn(&Args) -> HostResult, names: &'static [&'static str], values: &[Value]| {
@@ -457,9 +458,9 @@ fn new_engine(host: &SharedHost, limits: &Limits) -> Engine {
         .set_strict_variables(true);
     engine.disable_symbol("eval");
     let h = host.clone();
-    engine.on_print(move |s| lock(&h).push_log(s.to_string()));
+    engine.on_print(move |s| lock(&h).outbox.push_log(s.to_string()));
     let h = host.clone();
-    engine.on_debug(move |s, _, _| lock(&h).push_log(s.to_string()));
+    engine.on_debug(move |s, _, _| lock(&h).outbox.push_log(s.to_string()));
     register_types(&mut engine, host);
     for f in api::FUNCTIONS {
         let names = f.param_names();
@@ -502,9 +503,9 @@ fn new_engine(host: &SharedHost, limits: &Limits) -> Engine {
     }
     register_fast_paths(&mut engine, host);
     let h = host.clone();
-    engine.register_get("time", move |_: &mut FrameRef| lock(&h).frame_time());
+    engine.register_get("time", move |_: &mut FrameRef| lock(&h).frame.time_s());
     let h = host.clone();
-    engine.register_get("index", move |_: &mut FrameRef| lock(&h).frame_index());
+    engine.register_get("index", move |_: &mut FrameRef| lock(&h).frame.index());
     engine
 }
 
