@@ -639,3 +639,119 @@ fn apply(set: &mut TaskSet, h: TaskHandle, change: &Change, missing: bool) {
         edit(task, change, missing);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn goal_of(set: &TaskSet, h: TaskHandle) -> DVec3 {
+        match set.get(h).map(|t| &t.kind) {
+            Some(TaskKind::Position { goal_m, .. }) => *goal_m,
+            other => panic!("not a position task: {other:?}"),
+        }
+    }
+
+    /// A position constraint on joint 0 with a fixed goal (metres), created by the top level.
+    fn registry_with_goal(goal_m: DVec3) -> (Registry, u64) {
+        let mut registry = Registry::default();
+        let id = registry.create(NewConstraint {
+            name: Some("hand".into()),
+            kind: Kind::Position,
+            effector: Some(0),
+            label: "position(root)".into(),
+            goal_ramp_s: 0.0,
+            task: Task::new(TaskKind::position(0, DVec3::ZERO, goal_m)),
+            binding: None,
+            parts: POINT,
+        });
+        registry.commit(None, None);
+        (registry, id)
+    }
+
+    #[test]
+    fn a_second_install_gets_the_committed_state_not_the_sessions() {
+        let (mut registry, id) = registry_with_goal(DVec3::new(0.1, 0.2, 1.0));
+        let mut session = TaskSet::new();
+        registry.install(&mut session);
+        let goal_m = DVec3::new(0.3, 0.2, 1.1);
+        registry.change(id, Change::Goal(Goal::Point(goal_m))).unwrap();
+        registry.commit(Some(&mut session), Some(1));
+        let h = registry.task_handle(id).expect("installed");
+        assert_eq!(goal_of(&session, h), goal_m);
+        // The session moves its copy on its own (ramps, blends); a new installation must not see it.
+        session.goal_mut(h).unwrap().activation = 0.25;
+        let mut scratch = TaskSet::new();
+        registry.install(&mut scratch);
+        let h2 = registry.task_handle(id).expect("installed again");
+        assert_eq!(goal_of(&scratch, h2), goal_m);
+        assert_eq!(scratch.get(h2).unwrap().activation, 1.0);
+        assert_eq!(scratch.len(), 1);
+    }
+
+    #[test]
+    fn a_rolled_back_change_never_reaches_the_session() {
+        let goal_m = DVec3::new(0.1, 0.2, 1.0);
+        let (mut registry, id) = registry_with_goal(goal_m);
+        let mut session = TaskSet::new();
+        registry.install(&mut session);
+        let h = registry.task_handle(id).unwrap();
+        registry.change(id, Change::Goal(Goal::Point(DVec3::new(9.0, 9.0, 9.0)))).unwrap();
+        registry.change(id, Change::Remove).unwrap();
+        assert_eq!(registry.constraint_id("hand"), None, "a removal frees the name at once");
+        registry.rollback();
+        registry.commit(Some(&mut session), Some(1));
+        assert_eq!(goal_of(&session, h), goal_m);
+        assert_eq!(registry.constraint_id("hand"), Some(id), "the rollback gives the name back");
+        assert_eq!(registry.live("set_goal", id).map(|(k, _)| k), Ok(Kind::Position));
+    }
+
+    #[test]
+    fn a_removal_leaves_both_copies() {
+        let (mut registry, id) = registry_with_goal(DVec3::new(0.1, 0.2, 1.0));
+        let mut session = TaskSet::new();
+        registry.install(&mut session);
+        registry.change(id, Change::Remove).unwrap();
+        registry.commit(Some(&mut session), Some(1));
+        assert!(session.is_empty());
+        assert_eq!(registry.task_handle(id), None);
+        let mut again = TaskSet::new();
+        registry.install(&mut again);
+        assert!(again.is_empty(), "a removed constraint is not installed again");
+        assert!(registry.live("set_goal", id).unwrap_err().0.contains("was removed"));
+    }
+
+    #[test]
+    fn activation_edits_match_the_task_sets_own() {
+        // `edit` repeats what `TaskSet::activate` / `deactivate` do to a task, so that the registry's
+        // copy and the session's task go through one function; this keeps the two from drifting.
+        for ramp_s in [0.0, 0.2] {
+            for goal_missing in [false, true] {
+                let mut task = Task::new(TaskKind::FixPosition {
+                    effector: 0,
+                    local_offset_m: DVec3::ZERO,
+                    held_m: Some(DVec3::X),
+                })
+                .with_ramp(ramp_s);
+                task.goal_missing = goal_missing;
+                let mut set = TaskSet::new();
+                let h = set.insert(task.clone());
+                for change in [Change::Deactivate, Change::Activate, Change::Activate, Change::Deactivate] {
+                    edit(&mut task, &change, goal_missing);
+                    match change {
+                        Change::Activate => {
+                            set.activate(h);
+                            let t = set.goal_mut(h).unwrap();
+                            if t.goal_missing && t.ramp_s <= 0.0 {
+                                t.activation = 0.0;
+                            }
+                        }
+                        _ => {
+                            set.deactivate(h);
+                        }
+                    }
+                    assert_eq!(set.get(h), Some(&task), "ramp {ramp_s} s, goal missing {goal_missing}, {change:?}");
+                }
+            }
+        }
+    }
+}
