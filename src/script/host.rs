@@ -8,13 +8,13 @@
 //! the two languages cannot drift apart in what they accept.
 //!
 //! The rooms:
-//! - [`super::registry`]: the constraints (ids, command queue, journal, commit and rollback, sensor
+//! - `registry.rs`: the constraints (ids, command queue, journal, commit and rollback, sensor
 //!   bindings, installation into a session's task set);
-//! - [`super::frame_view`]: the current sensor frame, its validity events and the sensor aliases;
-//! - [`super::declarations`]: what the recipe declares about its session (devices, filters,
+//! - `frame_view.rs`: the current sensor frame, its validity events and the sensor aliases;
+//! - `declarations.rs`: what the recipe declares about its session (devices, filters,
 //!   calibration, solver, prior);
-//! - [`super::outbox`]: log lines and OSC messages, bounded;
-//! - [`super::value`], [`super::joints`], [`super::suggest`], [`super::math`]: the conversions and
+//! - `outbox.rs`: log lines and OSC messages, bounded;
+//! - `value.rs`, `joints.rs`, `suggest.rs`, `math.rs`: the conversions and
 //!   checks every call shares.
 //!
 //! What stays here is what needs several rooms at once: the creation calls (they parse options
