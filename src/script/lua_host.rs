@@ -3,7 +3,7 @@
 //! The API lives in a global table `primo`, built by walking [`api::FUNCTIONS`]; handles also take
 //! the constraint functions as methods (`h:set_goal(v)`). Host errors are raised as
 //! `"chunk:line: message"` with the line of the recipe code that made the call, like Lua's own
-//! errors, and [`convert_error`] parses that back into a [`RecipeError`].
+//! errors, and `lua_errors.rs` parses that back into a [`RecipeError`].
 //!
 //! Values: vectors and rotations are plain Lua tables (`{x, y, z}`, `{w, x, y, z}`) with primo's
 //! metatables, and their arithmetic (`+ - * /`, unary `-`) runs in Lua. Crossing into Rust costs far
@@ -34,6 +34,8 @@ use super::api::{self, ApiFn};
 use super::budget::{fmt_budget, Deadline};
 use super::frame_view::SensorEvent;
 use super::host::{lock, SharedHost};
+use super::lua_errors::{convert_error, innermost};
+use super::lua_sandbox::{pattern_cost, safe_load, safe_require, MAX_PATTERN_COST};
 use super::value::{fmt_quat, fmt_vec3, Args, HostResult, Value};
 use super::{ImportPolicy, Limits, RecipeError, RecipeErrorKind};
 use glam::{DQuat, DVec3};
@@ -48,10 +50,6 @@ use std::time::Duration;
 /// Nesting depth and size of tables converted for the host.
 const MAX_DEPTH: usize = 8;
 const MAX_TABLE_ENTRIES: usize = 100_000;
-/// Nested `require`s.
-const MAX_REQUIRE_DEPTH: usize = 16;
-/// Estimated backtracking steps above which a pattern is refused.
-const MAX_PATTERN_COST: f64 = 2e8;
 /// Chunk name of primo's own Lua code; error places skip its frames.
 const PRELUDE_NAME: &str = "=primo";
 
@@ -85,7 +83,7 @@ impl Budget {
 }
 
 /// Chunk names (`recipe.lua`, `lib/feet.lua`) to files, for error messages.
-type Chunks = Arc<Mutex<HashMap<String, PathBuf>>>;
+pub(crate) type Chunks = Arc<Mutex<HashMap<String, PathBuf>>>;
 
 /// primo's value types in this Lua state: their metatables (by identity) and the handle tables.
 struct Types {
@@ -157,7 +155,7 @@ fn lua_err(msg: impl Into<String>) -> mlua::Error {
 
 /// `msg` prefixed with the chunk and line of the recipe code that called the current Rust function
 /// (primo's own Lua wrappers are skipped).
-fn located(lua: &Lua, msg: &str) -> mlua::Error {
+pub(crate) fn located(lua: &Lua, msg: &str) -> mlua::Error {
     for level in 1..8 {
         let place = lua.inspect_stack(level, |d| {
             let source = d.source();
@@ -354,53 +352,6 @@ fn call(
     from_value(lua, types, v)
 }
 
-/// Rough count of the backtracking steps a Lua pattern can take on a subject of `n` bytes: every
-/// unbounded repetition (`*`, `+`, `-`) can multiply the work by up to `n`, every `?` by 2.
-fn pattern_cost(pattern: &[u8], n: usize) -> f64 {
-    let (mut unbounded, mut optional) = (0i32, 0i32);
-    let mut i = 0;
-    let mut in_set = false;
-    while i < pattern.len() {
-        let c = pattern[i];
-        if c == b'%' {
-            i += 2;
-            continue;
-        }
-        if in_set {
-            if c == b']' {
-                in_set = false;
-            }
-        } else {
-            match c {
-                b'[' => {
-                    in_set = true;
-                    // A ']' right after '[' or '[^' is a literal.
-                    if pattern.get(i + 1) == Some(&b'^') {
-                        i += 1;
-                    }
-                    if pattern.get(i + 1) == Some(&b']') {
-                        i += 1;
-                    }
-                }
-                b'*' | b'+' | b'-' if i > 0 => unbounded += 1,
-                b'?' if i > 0 => optional += 1,
-                _ => {}
-            }
-        }
-        i += 1;
-    }
-    if unbounded == 0 && optional == 0 {
-        return 0.0;
-    }
-    let n = n as f64 + 1.0;
-    let mut factorial = 1.0;
-    for k in 2..=(unbounded + 1) {
-        factorial *= k as f64;
-    }
-    n.powi(unbounded + 1) / factorial * 2f64.powi(optional)
-}
-
-/// primo's own Lua code, run before the recipe: the sandbox wrappers, the vector and rotation types,
 /// the frame methods and the fast paths (see the module documentation).
 const PRELUDE: &str = include_str!("prelude.lua");
 
@@ -784,179 +735,4 @@ fn setup(
     frame.raw_set("time", 0.0)?;
     frame.raw_set("index", 0)?;
     Ok(frame)
-}
-
-/// `load(chunk [, chunkname [, mode [, env]]])` for source text only.
-fn safe_load(lua: &Lua) -> mlua::Result<Function> {
-    lua.create_function(|lua, (chunk, name, mode, env): (LuaValue, Option<String>, Option<String>, Option<Table>)| {
-        let LuaValue::String(text) = chunk else {
-            return Err(located(lua, "load: only strings can be loaded in a recipe"));
-        };
-        let bytes = text.as_bytes().to_vec();
-        if bytes.starts_with(b"\x1bLua") || mode.as_deref() == Some("b") {
-            return Err(located(lua, "load: binary chunks are not allowed in recipes (load source text)"));
-        }
-        // User chunk names are shown, never taken for file names.
-        let chunk_name = format!("={}", name.as_deref().map(|n| n.trim_start_matches(['@', '='])).unwrap_or("(load)"));
-        let mut c = lua.load(bytes).set_name(chunk_name).set_mode(ChunkMode::Text);
-        if let Some(env) = env {
-            c = c.set_environment(env);
-        }
-        match c.into_function() {
-            Ok(f) => Ok((LuaValue::Function(f), LuaValue::Nil)),
-            Err(e) => Ok((LuaValue::Nil, LuaValue::String(lua.create_string(innermost_message(&e))?))),
-        }
-    })
-}
-
-/// `require("lib/feet")` (or `"lib.feet"`): `lib/feet.lua` from the allowed folders, run once.
-fn safe_require(
-    lua: &Lua,
-    host: &SharedHost,
-    chunks: &Chunks,
-    policy: ImportPolicy,
-    limits: &Limits,
-) -> mlua::Result<Function> {
-    let loaded = lua.create_table()?;
-    let depth = Arc::new(AtomicU64::new(0));
-    let host = host.clone();
-    let chunks = chunks.clone();
-    let max_imports = limits.max_imports;
-    lua.create_function(move |lua, name: LuaValue| {
-        let LuaValue::String(name) = name else {
-            return Err(located(lua, "require: the module name must be a string like \"lib/feet\""));
-        };
-        let mut spec = name.to_string_lossy();
-        if !spec.contains('/') && !spec.ends_with(".lua") {
-            spec = spec.replace('.', "/");
-        }
-        let file = policy.resolve(&spec, "lua").map_err(|m| located(lua, &format!("require: {m}")))?;
-        let key = file.display().to_string();
-        match loaded.raw_get::<LuaValue>(key.as_str())? {
-            LuaValue::Nil => {}
-            LuaValue::Boolean(false) => {
-                return Err(located(lua, &format!("require: \"{spec}\" requires itself (a cycle)")))
-            }
-            done => return Ok(done),
-        }
-        if depth.load(Ordering::Relaxed) as usize >= MAX_REQUIRE_DEPTH {
-            return Err(located(lua, &format!("require: more than {MAX_REQUIRE_DEPTH} nested requires")));
-        }
-        let text =
-            super::imports::register_and_read(&host, &file, max_imports, "require").map_err(|m| located(lua, &m))?;
-        let chunk = {
-            let mut map = chunks.lock().unwrap_or_else(|p| p.into_inner());
-            let mut short = policy.short_name(&file);
-            if map.get(&short).is_some_and(|f| f != &file) {
-                short = key.clone();
-            }
-            map.insert(short.clone(), file.clone());
-            short
-        };
-        let f = lua.load(text).set_name(format!("@{chunk}")).set_mode(ChunkMode::Text).into_function()?;
-        loaded.raw_set(key.as_str(), false)?;
-        depth.fetch_add(1, Ordering::Relaxed);
-        let result = f.call::<LuaValue>(spec.as_str());
-        depth.fetch_sub(1, Ordering::Relaxed);
-        let value = match result {
-            Ok(LuaValue::Nil) => LuaValue::Boolean(true),
-            Ok(v) => v,
-            Err(e) => {
-                loaded.raw_set(key.as_str(), LuaValue::Nil)?;
-                return Err(e);
-            }
-        };
-        loaded.raw_set(key.as_str(), value.clone())?;
-        Ok(value)
-    })
-}
-
-fn innermost(e: &mlua::Error) -> &mlua::Error {
-    match e {
-        mlua::Error::CallbackError { cause, .. } => innermost(cause),
-        mlua::Error::BadArgument { cause, .. } => innermost(cause),
-        mlua::Error::WithContext { cause, .. } => innermost(cause),
-        other => other,
-    }
-}
-
-/// The message of the innermost error, without mlua's prefix or Lua's traceback.
-fn innermost_message(e: &mlua::Error) -> String {
-    let mut msg = match innermost(e) {
-        mlua::Error::RuntimeError(s) | mlua::Error::MemoryError(s) => s.clone(),
-        mlua::Error::SyntaxError { message, .. } => message.clone(),
-        other => other.to_string(),
-    };
-    if let Some(i) = msg.find("\nstack traceback:") {
-        msg.truncate(i);
-    }
-    msg
-}
-
-/// Splits `"chunk:12: message"` into the chunk's file, the line and the message.
-fn split_place(msg: &str, chunks: &HashMap<String, PathBuf>) -> Option<(PathBuf, usize, String)> {
-    let mut names: Vec<(&String, &PathBuf)> = chunks.iter().collect();
-    names.sort_by_key(|(n, _)| std::cmp::Reverse(n.len()));
-    for (name, file) in names {
-        if let Some(rest) = msg.strip_prefix(name.as_str()).and_then(|r| r.strip_prefix(':')) {
-            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
-            if let (Ok(line), Some(after)) = (digits.parse::<usize>(), rest[digits.len()..].strip_prefix(':')) {
-                return Some((file.clone(), line, after.trim_start().to_string()));
-            }
-        }
-    }
-    None
-}
-
-pub(crate) fn convert_error(
-    e: &mlua::Error,
-    main: &Path,
-    chunks: &HashMap<String, PathBuf>,
-    last: Option<(String, usize)>,
-    limits: &Limits,
-) -> RecipeError {
-    let inner = innermost(e);
-    let msg = innermost_message(e);
-    if let mlua::Error::MemoryError(_) = inner {
-        let message = format!(
-            "out of memory: the recipe used more than its {} MiB (a growing string or table?)",
-            limits.lua_memory_bytes >> 20
-        );
-        return match last.and_then(|(c, l)| chunks.get(&c).map(|f| (f.clone(), l))) {
-            Some((file, line)) => RecipeError::new(&file, Some(line), None, format!("{message}; near this line")),
-            None => RecipeError::new(main, None, None, message),
-        };
-    }
-    let syntax = matches!(inner, mlua::Error::SyntaxError { .. });
-    match split_place(&msg, chunks) {
-        Some((file, line, m)) => {
-            let m = if syntax { format!("syntax error: {m}") } else { m };
-            RecipeError::new(&file, Some(line), None, m)
-        }
-        None => RecipeError::new(main, None, None, if syntax { format!("syntax error: {msg}") } else { msg }),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pattern_cost_counts_repetitions() {
-        assert_eq!(pattern_cost(b"abc", 1000), 0.0);
-        assert_eq!(pattern_cost(b"%*%+", 1000), 0.0);
-        assert_eq!(pattern_cost(b"[*+-]", 1000), 0.0);
-        assert!(pattern_cost(b"(%w+)%s*=%s*(%w+)", 80) < MAX_PATTERN_COST);
-        assert!(pattern_cost(b"a*a*a*a*a*a*a*a*b", 1000) > MAX_PATTERN_COST);
-    }
-
-    #[test]
-    fn places_are_split_off_messages() {
-        let mut chunks = HashMap::new();
-        chunks.insert("recipe.lua".to_string(), PathBuf::from("/r/recipe.lua"));
-        chunks.insert("lib/feet.lua".to_string(), PathBuf::from("/r/lib/feet.lua"));
-        let (f, l, m) = split_place("lib/feet.lua:12: boom", &chunks).unwrap();
-        assert_eq!((f, l, m.as_str()), (PathBuf::from("/r/lib/feet.lua"), 12, "boom"));
-        assert!(split_place("[string \"x\"]:1: boom", &chunks).is_none());
-    }
 }
