@@ -105,6 +105,8 @@ pub struct PriorRuntime {
     heading: DQuat,
     fk: FkBuffer,
     poses: Vec<EffectorPose>,
+    /// `free[j]`: joint `j` moves no constraint but the prior's pose ([`free_joints`]).
+    free: Vec<bool>,
     /// Queries answered and the microseconds they took (feature extraction and model).
     pub queries: u64,
     pub query_us: f64,
@@ -139,6 +141,7 @@ impl PriorRuntime {
             heading: DQuat::IDENTITY,
             fk: FkBuffer::new(skeleton),
             poses: Vec::new(),
+            free: Vec::new(),
             queries: 0,
             query_us: 0.0,
             nearest_m: 0.0,
@@ -176,7 +179,7 @@ impl PriorRuntime {
         &mut self,
         skeleton: &Skeleton,
         tasks: &mut TaskSet,
-        posture: &Posture,
+        posture: &mut Posture,
         locked: &[bool],
         time_s: f64,
         up: UpAxis,
@@ -308,6 +311,24 @@ impl PriorRuntime {
             let change =
                 if angle { wrap_angle(y[slot + 1].atan2(y[slot]) - posture.q[i]) } else { y[slot] - posture.q[i] };
             self.reference[i] = posture.q[i] + change.clamp(-MAX_PULL_PER_FRAME, MAX_PULL_PER_FRAME);
+        }
+        // Degrees of freedom that no other constraint depends on (the legs under head and hand
+        // trackers) take the prediction at once, in the posture the solve starts from; see
+        // [`free_joints`] for why the attraction alone left them behind.
+        let (pose_task, root_tasks) = (self.posture_task, self.root_tasks);
+        let own_pose = |h: TaskHandle| pose_task == Some(h) || root_tasks.is_some_and(|(a, b)| a == h || b == h);
+        free_joints(skeleton, tasks, own_pose, &mut self.free);
+        let share = request.weight.clamp(0.0, 1.0);
+        for &(i, slot, angle) in &targets.dofs {
+            let j = skeleton.dof_joint(i);
+            if !self.free[j] || locked.get(j).copied().unwrap_or(false) {
+                continue;
+            }
+            let change =
+                if angle { wrap_angle(y[slot + 1].atan2(y[slot]) - posture.q[i]) } else { y[slot] - posture.q[i] };
+            let (lo, hi) = skeleton.dof(i).limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+            posture.q[i] = (posture.q[i] + share * change).clamp(lo, hi);
+            self.reference[i] = posture.q[i];
         }
         let gain = (PRIOR_GAIN * request.weight).clamp(0.0, 1.0);
         match self.posture_task.and_then(|h| tasks.get_mut(h)) {
@@ -461,6 +482,47 @@ impl PriorRuntime {
     }
 }
 
+/// Marks in `free` the joints whose motion changes no active constraint of `tasks` except the
+/// posture attractions and those `ignore` names (the prior's own pose goals): a joint is pinned when
+/// it is a strict ancestor of a constraint's effector, or the effector itself unless the constraint
+/// is a point at the joint's origin (which the joint's own rotation does not move). A
+/// centre-of-mass constraint depends on every joint and pins them all.
+///
+/// Why: the attraction to the predicted posture acts in the last null space, a fifth of the way per
+/// iteration ([`PRIOR_GAIN`]), and the solver stops as soon as every constraint is within its
+/// tolerance, often after one or two iterations, since the attraction has no tolerance of its own.
+/// On joints the sensors constrain that is the right trade (a long null-space step there disturbs the
+/// sensors' levels), but on joints no sensor sees, such as the legs under head and hand trackers, it
+/// only made the solved legs lag the prediction: on a walk the thigh's flexion peaked at 30 degrees
+/// where the prediction (and the truth) reached 50. Setting those joints to the prediction cannot
+/// move any other constraint, so it costs the sensors nothing.
+pub fn free_joints(skeleton: &Skeleton, tasks: &TaskSet, ignore: impl Fn(TaskHandle) -> bool, free: &mut Vec<bool>) {
+    free.clear();
+    free.resize(skeleton.joint_count(), true);
+    for (h, t) in tasks.iter() {
+        if !t.enabled || ignore(h) {
+            continue;
+        }
+        let point_at_origin = match &t.kind {
+            TaskKind::Posture { .. } => continue,
+            TaskKind::CenterOfMass(_) => {
+                free.fill(false);
+                return;
+            }
+            TaskKind::Position { local_offset_m, .. } | TaskKind::FixPosition { local_offset_m, .. } => {
+                *local_offset_m == DVec3::ZERO
+            }
+            _ => false,
+        };
+        let Some(effector) = t.kind.effector() else { continue };
+        for j in skeleton.chain_to_root(effector) {
+            if j != effector || !point_at_origin {
+                free[j] = false;
+            }
+        }
+    }
+}
+
 /// The prior moved onto another version of its rig ([`super::build::transfer`], clip by clip).
 pub fn moved_onto(data: &PriorData, skeleton: &Skeleton) -> Result<PriorData, String> {
     let source = data.skeleton()?;
@@ -555,4 +617,124 @@ pub fn database(
         }
     }
     (features, values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prior::file::ClipInfo;
+    use crate::rig::limits::default_humanoid;
+    use crate::tasks::ComTarget;
+
+    fn dof(s: &Skeleton, joint: &str, k: usize) -> usize {
+        s.dof_range(s.joint_index(joint).expect(joint)).start + k
+    }
+
+    fn joint(s: &Skeleton, name: &str) -> usize {
+        s.joint_index(name).expect(name)
+    }
+
+    /// Knees and hips bend with the arms' swing, so the trackers' features tell the frames apart.
+    fn motion(s: &Skeleton, frames: usize) -> Vec<Posture> {
+        (0..frames)
+            .map(|f| {
+                let t = f as f64 / 60.0;
+                let mut p = Posture::neutral(s);
+                // Each joint bends towards the wider side of its range.
+                let mut bend = |i: usize, amount: f64| {
+                    let (lo, hi) = s.dof(i).limits.unwrap_or((-1.0, 1.0));
+                    p.q[i] += if hi - p.q[i] >= p.q[i] - lo { amount } else { -amount };
+                };
+                let squat = 0.5 - 0.5 * (1.7 * t).cos();
+                for side in ["l", "r"] {
+                    bend(dof(s, &format!("{side}_knee"), 0), 0.9 * squat);
+                    bend(dof(s, &format!("{side}_hip"), 0), 0.5 * squat);
+                    bend(dof(s, &format!("{side}_shoulder"), 0), 0.8 * (1.7 * t).sin());
+                }
+                p.clamp_to_limits(s);
+                p
+            })
+            .collect()
+    }
+
+    /// Head and hands at their place in `truth`, as the VR recipe sets them.
+    fn trackers(s: &Skeleton, truth: &Posture) -> TaskSet {
+        let mut fk = FkBuffer::new(s);
+        forward_kinematics(s, truth, &mut fk);
+        let mut tasks = TaskSet::new();
+        for (name, level) in [("skullbase", 1), ("l_wrist", 2), ("r_wrist", 2)] {
+            let j = joint(s, name);
+            let kind = TaskKind::Pose {
+                effector: j,
+                local_offset_m: DVec3::ZERO,
+                goal_m: fk.joint_position(j),
+                goal: fk.world_from_joint[j].quat(),
+            };
+            tasks.insert(Task::new(kind).with_priority(level));
+        }
+        tasks
+    }
+
+    #[test]
+    fn only_joints_no_constraint_depends_on_are_free() {
+        let s = default_humanoid().expect("humanoid");
+        let mut tasks = trackers(&s, &Posture::neutral(&s));
+        let mut free = Vec::new();
+        free_joints(&s, &tasks, |_| false, &mut free);
+        for name in ["l_hip", "l_knee", "r_ankle"] {
+            assert!(free[joint(&s, name)], "{name} is seen by no tracker");
+        }
+        for name in ["skullbase", "l_shoulder", "r_elbow", "r_wrist", "humanoid_root"] {
+            assert!(!free[joint(&s, name)], "{name} moves a tracker");
+        }
+        // A point at a joint's origin does not turn with the joint: the ankle stays free under a held
+        // ankle, its knee and hip do not.
+        let ankle = joint(&s, "l_ankle");
+        let hold = tasks.insert(Task::new(TaskKind::FixPosition {
+            effector: ankle,
+            local_offset_m: DVec3::ZERO,
+            held_m: None,
+        }));
+        free_joints(&s, &tasks, |_| false, &mut free);
+        assert!(free[ankle] && !free[joint(&s, "l_knee")] && !free[joint(&s, "l_hip")] && free[joint(&s, "r_knee")]);
+        // ... unless the constraint is the one being ignored.
+        free_joints(&s, &tasks, |h| h == hold, &mut free);
+        assert!(free[joint(&s, "l_knee")]);
+        // The centre of mass depends on every joint.
+        tasks
+            .insert(Task::new(TaskKind::CenterOfMass(ComTarget::Point { goal_m: DVec3::ZERO, horizontal_only: true })));
+        free_joints(&s, &tasks, |h| h == hold, &mut free);
+        assert!(free.iter().all(|f| !f));
+    }
+
+    /// The legs under head and hand trackers take the prediction in the posture the solve starts from,
+    /// the joints that move a tracker are left to the solve (the attraction, below the trackers).
+    #[test]
+    fn the_legs_take_the_prediction_before_the_solve() {
+        let s = default_humanoid().expect("humanoid");
+        let clip = motion(&s, 300);
+        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
+        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        let mut prior = PriorRuntime::new(data, &s).expect("runtime");
+        let truth = &clip[170];
+        let mut tasks = trackers(&s, truth);
+        let start = Posture::neutral(&s);
+        let mut posture = start.clone();
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &PriorRequest::default()).expect("update");
+        for name in ["l_knee", "r_knee", "l_hip"] {
+            let i = dof(&s, name, 0);
+            assert!((truth.q[i] - start.q[i]).abs() > 0.15, "the frame bends {name}");
+            assert!((posture.q[i] - truth.q[i]).abs() < 0.02, "{name}: {} vs truth {}", posture.q[i], truth.q[i]);
+        }
+        for name in ["l_shoulder", "r_shoulder", "skullbase"] {
+            let i = dof(&s, name, 0);
+            assert_eq!(posture.q[i], start.q[i], "{name} moves a tracker: left to the solve");
+        }
+        // At weight 0 the prior asks for nothing.
+        let mut still = start.clone();
+        let request = PriorRequest { weight: 0.0, ..PriorRequest::default() };
+        prior.update(&s, &mut tasks, &mut still, &locked, 1.0 / 60.0, s.up, &request).expect("update");
+        assert_eq!(still, start);
+    }
 }
