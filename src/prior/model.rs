@@ -18,6 +18,13 @@ use std::num::NonZero;
 /// for a corpus of about 20 000 frames, for a few millimetres of error (figures in `docs/prior.md`).
 pub const SEARCH_DIMS: usize = 10;
 
+/// Neighbours blended by default. More neighbours average over more of the database's ways of doing
+/// the same thing with the head and hands, which is what the legs need: leave-one-subject-out on the
+/// corpus (`vr_three_point`, docs/prior.md), going from 8 to 16 took the legs of subjects 02, 05 and
+/// 07 from 23.86 to 23.20 cm and lowered jitter and foot skating on every subject; 32 was better still
+/// (22.71 cm) but doubled the query time, past the 50 µs a frame may spend on it.
+pub const DEFAULT_K: usize = 16;
+
 /// Which predictor, with its parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ModelKind {
@@ -38,7 +45,7 @@ impl ModelKind {
 
 impl Default for ModelKind {
     fn default() -> Self {
-        ModelKind::Knn { k: 8 }
+        ModelKind::Knn { k: DEFAULT_K }
     }
 }
 

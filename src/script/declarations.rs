@@ -50,7 +50,7 @@ impl Declarations {
     pub fn prior_opts(&mut self, a: &Args) -> HostResult {
         use crate::prior::{ModelKind, PriorRequest};
         let mut r = PriorRequest::default();
-        let (mut model, mut k, mut lambda) = ("knn".to_string(), 8usize, 1e-3f64);
+        let (mut model, mut k, mut lambda) = ("knn".to_string(), crate::prior::model::DEFAULT_K, 1e-3f64);
         {
             for (key, v) in a.map(0)? {
                 let bad = |expected: &str| a.err(format!("option {key} must be {expected}, got {}", v.describe()));
