@@ -19,6 +19,9 @@ position("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolera
 
 // With a pose prior (primo run/eval --prior FILE; see docs/prior.md), what the trackers leave free
 // comes from real motion, on levels below every sensor. Without --prior this line does nothing.
-prior(#{});
+// free_joints: false: with these four markers the joints no sensor depends on are both arms and the
+// left leg, and the prediction of the arms from trunk markers jumps; set directly, it doubled the
+// jitter on punches and worsened ballet (docs/prior.md), so the attraction alone pulls them.
+prior(#{ free_joints: false });
 
 posture("neutral", 0.05);

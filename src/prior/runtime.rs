@@ -43,11 +43,21 @@ pub struct PriorRequest {
     pub smoothing_hz: f64,
     /// Hold planted feet.
     pub contacts: bool,
+    /// Set the joints no other constraint depends on to the prediction before the solve
+    /// ([`free_joints`]); otherwise only the attraction pulls them.
+    pub free_joints: bool,
 }
 
 impl Default for PriorRequest {
     fn default() -> Self {
-        PriorRequest { priority: None, weight: 1.0, model: ModelKind::default(), smoothing_hz: 4.0, contacts: false }
+        PriorRequest {
+            priority: None,
+            weight: 1.0,
+            model: ModelKind::default(),
+            smoothing_hz: 4.0,
+            contacts: false,
+            free_joints: true,
+        }
     }
 }
 
@@ -318,6 +328,9 @@ impl PriorRuntime {
         let (pose_task, root_tasks) = (self.posture_task, self.root_tasks);
         let own_pose = |h: TaskHandle| pose_task == Some(h) || root_tasks.is_some_and(|(a, b)| a == h || b == h);
         free_joints(skeleton, tasks, own_pose, &mut self.free);
+        if !request.free_joints {
+            self.free.fill(false);
+        }
         let share = request.weight.clamp(0.0, 1.0);
         for &(i, slot, angle) in &targets.dofs {
             let j = skeleton.dof_joint(i);

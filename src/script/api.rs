@@ -694,6 +694,7 @@ pub static PRIOR_KEYS: &[(&str, &str, &str)] = &[
     ("lambda", "number", "ridge: regularisation relative to the features' variance (default 0.001)"),
     ("smoothing", "number", "cut-off of the prediction's smoothing, Hz (default 4; 0: none)"),
     ("contacts", "boolean", "hold the feet the prior finds planted at level priority (default false: see docs/prior.md)"),
+    ("free_joints", "boolean", "set the joints no other constraint depends on to the prediction before the solve (default true)"),
 ];
 
 /// Keys of `solver(options)`: (key, Lua type, doc).

@@ -83,6 +83,10 @@ impl Declarations {
                         Value::Bool(b) => r.contacts = *b,
                         _ => return Err(bad("true or false")),
                     },
+                    "free_joints" => match v {
+                        Value::Bool(b) => r.free_joints = *b,
+                        _ => return Err(bad("true or false")),
+                    },
                     _ => {
                         let keys = crate::script::api::PRIOR_KEYS.iter().map(|k| k.0);
                         let hint = closest(key, keys).map(|s| format!(" (did you mean '{s}'?)")).unwrap_or_default();
