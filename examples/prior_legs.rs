@@ -11,6 +11,12 @@
 //! - `solved`, `solved, true root`: the session's postures, and the same with the truth's body root;
 //! - `solved root, model angles`: the solved body root with the predicted angles below it.
 //!
+//! It also prints the model's body-root error (vertical and along the floor) and the leg joints'
+//! angle differences. The clip is read in centimetres (the corpus's unit). Environment: `K` (the
+//! model's neighbours, default [`primo::prior::model::DEFAULT_K`]; the solve uses the recipe's),
+//! `SMOOTH_HZ` (the smoothing of the model rows, default 4), `DETAIL=1` (per joint),
+//! `SERIES=JOINT` (that joint's angles, truth, prediction and solve, every third frame).
+//!
 //! ```sh
 //! cargo run --release --example prior_legs -- CLIP.bvh PRIOR [RECIPE]
 //! ```
@@ -97,7 +103,7 @@ fn main() -> anyhow::Result<()> {
     let db_layout = FeatureLayout::new(&sk, effectors, data.header.up.vector()).ok_or(anyhow::anyhow!("layout"))?;
     let targets = TargetLayout::new(&sk);
     let (features, values) = database(&data, &sk, &db_layout, &targets);
-    let k: usize = std::env::var("K").ok().and_then(|v| v.parse().ok()).unwrap_or(8);
+    let k: usize = std::env::var("K").ok().and_then(|v| v.parse().ok()).unwrap_or(primo::prior::model::DEFAULT_K);
     let model = Model::fit(ModelKind::Knn { k }, &features, db_layout.dims(), values, targets.len)
         .map_err(|e| anyhow::anyhow!(e))?;
 
