@@ -131,6 +131,11 @@ fn the_recipe_call_is_checked_and_read() {
         .expect("loads");
     let p = lua.solver_options().prior.clone().expect("prior asked for");
     assert_eq!((p.priority, p.model), (Some(4), primo::prior::ModelKind::Knn { k: 3 }));
+    assert!(p.free_joints, "on by default");
+    let r = load(r#"prior(#{ free_joints: false });"#, Language::Rhai).expect("loads");
+    assert!(!r.solver_options().prior.clone().expect("prior asked for").free_joints);
+    let e = load(r#"prior(#{ free_joints: 1 });"#, Language::Rhai).expect_err("not a boolean");
+    assert!(e.to_string().contains("true or false"), "{e}");
     let e = load(r#"prior(#{ prioriti: 3 });"#, Language::Rhai).expect_err("typo");
     assert!(e.to_string().contains("did you mean 'priority'"), "{e}");
     let e = load(r#"prior(#{ model: "gaussian" });"#, Language::Rhai).expect_err("model");

@@ -744,6 +744,11 @@ mod tests {
             let i = dof(&s, name, 0);
             assert_eq!(posture.q[i], start.q[i], "{name} moves a tracker: left to the solve");
         }
+        // Without free joints only the attraction (in the solve) pulls the legs.
+        let mut pulled = start.clone();
+        let request = PriorRequest { free_joints: false, ..PriorRequest::default() };
+        prior.update(&s, &mut tasks, &mut pulled, &locked, 0.5 / 60.0, s.up, &request).expect("update");
+        assert_eq!(pulled, start);
         // At weight 0 the prior asks for nothing.
         let mut still = start.clone();
         let request = PriorRequest { weight: 0.0, ..PriorRequest::default() };
