@@ -45,7 +45,7 @@ impl Declarations {
         Ok(Value::Unit)
     }
 
-    /// `prior([#{ priority, weight, model, k, lambda, smoothing, contacts }])`: what the session's
+    /// `prior([#{ priority, weight, model, k, lambda, smoothing, contacts, free_joints }])`: what the session's
     /// prior (if it has one) should do; the last call wins.
     pub fn prior_opts(&mut self, a: &Args) -> HostResult {
         use crate::prior::{ModelKind, PriorRequest};
