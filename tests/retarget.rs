@@ -64,3 +64,32 @@ fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
     assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
     assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
 }
+
+/// A climbing clip (hands raised) retargeted onto the humanoid, solved by `vr_three_point`: the
+/// first frame turns the body half round to the head tracker, which leaves each hand's goal
+/// orientation about half a turn from the neutral pose's. Solving the pose goals as positions
+/// first (`session::positions_first`) reaches them; before, the hands' level was met on no frame
+/// (MPJPE about 50 cm over these frames).
+#[test]
+fn raised_hands_are_reached_after_the_first_frame_turns_the_body() {
+    let Some(path) = corpus_clip("cmu_01_01_ccrig.bvh") else { return };
+    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
+    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
+    let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
+    let (postures, _, _) = retarget(&clip, &humanoid).expect("retargets");
+    let truth = primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz };
+    let project = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let options = primo::eval::EvalOptions {
+        sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist".into(),
+        frames: Some(60),
+        ..Default::default()
+    };
+    let recipe = project.join("scripts/vr_three_point.rhai");
+    let result = primo::eval::evaluate(&truth, &recipe, &[project.join("scripts")], &options).expect("evaluates");
+    let m = &result.prioritized;
+    eprintln!("vr_three_point on the retargeted climb: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
+    for level in &m.levels {
+        assert_eq!(level.within_tolerance, 1.0, "level {} missed on some frames", level.priority);
+    }
+    assert!(m.mpjpe_cm < 12.0, "MPJPE {} cm", m.mpjpe_cm);
+}

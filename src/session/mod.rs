@@ -21,7 +21,7 @@ use crate::script::{LiveRecipe, Recipe, ReloadOutcome};
 use crate::sinks::{FrameOut, RunSummary, Sink};
 use crate::skeleton::{Skeleton, UpAxis};
 use crate::solver::{SolveReport, Solver, SolverMode, SolverParams};
-use crate::tasks::TaskSet;
+use crate::tasks::{TaskKind, TaskSet};
 use std::time::Instant;
 
 /// How hard each frame is solved.
@@ -345,6 +345,12 @@ impl Session {
                     p.yaw_rad.to_degrees(),
                     p.moved_m
                 ));
+                positions_first(
+                    &mut self.solver,
+                    (&self.skeleton, &mut self.tasks, &mut self.posture),
+                    &params,
+                    &mut self.report,
+                );
             }
         }
         self.solver.solve_into(&self.skeleton, &mut self.tasks, &mut self.posture, &params, &mut self.report);
@@ -441,6 +447,36 @@ impl Session {
             sink.finish()?;
         }
         Ok(())
+    }
+}
+
+/// After the first frame's body was turned to the sensors, the pose goals are solved as position
+/// goals first, then whole. A limb the turn leaves with its goal orientation about half a turn from
+/// the neutral pose's (a hand raised overhead is turned over) has no useful orientation gradient
+/// there, and the full solve from that start kept the hand in a wrong branch (`vr_three_point` on a
+/// climbing clip turned half round met its hands on no frame); reaching the positions first turns
+/// the limb most of the way.
+fn positions_first(
+    solver: &mut Solver,
+    (skeleton, tasks, posture): (&Skeleton, &mut TaskSet, &mut Posture),
+    params: &SolverParams,
+    report: &mut SolveReport,
+) {
+    let mut kept = Vec::new();
+    for (handle, task) in tasks.iter_mut() {
+        if let TaskKind::Pose { effector, local_offset_m, goal_m, .. } = task.kind {
+            let whole = std::mem::replace(&mut task.kind, TaskKind::position(effector, local_offset_m, goal_m));
+            kept.push((handle, whole));
+        }
+    }
+    if kept.is_empty() {
+        return;
+    }
+    solver.solve_into(skeleton, tasks, posture, params, report);
+    for (handle, whole) in kept {
+        if let Some(task) = tasks.get_mut(handle) {
+            task.kind = whole;
+        }
     }
 }
 
