@@ -14,6 +14,27 @@ fn corpus_clip(name: &str) -> Option<PathBuf> {
     }
 }
 
+/// A corpus clip retargeted onto the default humanoid, as a truth clip to evaluate recipes on.
+fn retargeted_truth(name: &str) -> Option<primo::recordings::MotionClip> {
+    let path = corpus_clip(name)?;
+    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
+    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
+    let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
+    let (postures, _, _) = retarget(&clip, &humanoid).expect("retargets");
+    Some(primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz })
+}
+
+/// `recipe` from scripts/ on virtual sensors of `truth`.
+fn evaluate(
+    truth: &primo::recordings::MotionClip,
+    recipe: &str,
+    options: primo::eval::EvalOptions,
+) -> primo::eval::Metrics {
+    let project = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let recipe = project.join("scripts").join(recipe);
+    primo::eval::evaluate(truth, &recipe, &[project.join("scripts")], &options).expect("evaluates").prioritized
+}
+
 /// Two exports of the same rig (one with a floor-level root bone, one with the hips as root and a
 /// bind-pose first frame two metres from the walk that follows, facing away from the humanoid's
 /// front): on both, every frame's worst matched joint stays within a few centimetres of its goal
@@ -43,21 +64,12 @@ fn corpus_clips_retarget_onto_the_humanoid_within_centimetres() {
 /// on every frame (MPJPE 70 to 90 cm on this clip).
 #[test]
 fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
-    let Some(path) = corpus_clip("cmu_07_03_ccrig.bvh") else { return };
-    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
-    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
-    let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
-    let (postures, _, _) = retarget(&clip, &humanoid).expect("retargets");
-    let truth = primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz };
-    let project = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let Some(truth) = retargeted_truth("cmu_07_03_ccrig.bvh") else { return };
     let options = primo::eval::EvalOptions {
         sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle".into(),
         ..Default::default()
     };
-    let result =
-        primo::eval::evaluate(&truth, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
-            .expect("evaluates");
-    let m = &result.prioritized;
+    let m = &evaluate(&truth, "six_point.rhai", options);
     eprintln!("six_point on the retargeted clip: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
     let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
     assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames");
@@ -72,21 +84,13 @@ fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
 /// (MPJPE about 50 cm over these frames).
 #[test]
 fn raised_hands_are_reached_after_the_first_frame_turns_the_body() {
-    let Some(path) = corpus_clip("cmu_01_01_ccrig.bvh") else { return };
-    let mut humanoid = primo::rig::limits::default_humanoid().expect("humanoid");
-    primo::skeleton::aliases::apply_builtin_aliases(&mut humanoid);
-    let clip = read_clip(&path, Some(0.01), None).expect("clip reads");
-    let (postures, _, _) = retarget(&clip, &humanoid).expect("retargets");
-    let truth = primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz };
-    let project = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let Some(truth) = retargeted_truth("cmu_01_01_ccrig.bvh") else { return };
     let options = primo::eval::EvalOptions {
         sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist".into(),
         frames: Some(60),
         ..Default::default()
     };
-    let recipe = project.join("scripts/vr_three_point.rhai");
-    let result = primo::eval::evaluate(&truth, &recipe, &[project.join("scripts")], &options).expect("evaluates");
-    let m = &result.prioritized;
+    let m = &evaluate(&truth, "vr_three_point.rhai", options);
     eprintln!("vr_three_point on the retargeted climb: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
     for level in &m.levels {
         assert_eq!(level.within_tolerance, 1.0, "level {} missed on some frames", level.priority);

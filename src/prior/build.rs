@@ -317,24 +317,17 @@ pub fn retarget(clip: &MotionClip, target: &Skeleton) -> Result<(Vec<Posture>, u
             sorted.sort_by(f64::total_cmp);
             let median = sorted[sorted.len() / 2];
             let limit = (OUTLIER_FACTOR * median).max(OUTLIER_MIN_M);
-            for (i, e) in errors.iter().enumerate() {
+            let mut kept = Vec::with_capacity(pairs.len());
+            for ((pair, handle), e) in pairs.iter().zip(&handles).zip(&errors) {
                 if *e > limit {
-                    tasks.remove(handles[i]);
-                    fit.left_out.push((target.joint(pairs[i].1).name.clone(), *e));
+                    tasks.remove(*handle);
+                    fit.left_out.push((target.joint(pair.1).name.clone(), *e));
+                } else {
+                    kept.push((*pair, *handle));
                 }
             }
             if !fit.left_out.is_empty() {
-                let keep: Vec<bool> = errors.iter().map(|e| *e <= limit).collect();
-                let mut i = 0;
-                pairs.retain(|_| {
-                    i += 1;
-                    keep[i - 1]
-                });
-                let mut i = 0;
-                handles.retain(|_| {
-                    i += 1;
-                    keep[i - 1]
-                });
+                (pairs, handles) = kept.into_iter().unzip();
                 posture = seeded;
             }
         }

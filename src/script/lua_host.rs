@@ -62,7 +62,7 @@ struct Budget {
     /// It was the time budget.
     timed_out: AtomicBool,
     /// End of the current callback run; the hook reads the clock only while it is armed, once per
-    /// hook call (every [`Limits::lua_hook_interval`] instructions).
+    /// hook call (see [`Limits::lua_hook_interval`]).
     deadline: Deadline,
     /// [`Limits::callback_time_budget`], for the message.
     time_budget: Mutex<Option<Duration>>,

@@ -252,7 +252,8 @@ impl Default for RecipeCalibration {
 pub struct Limits {
     /// Rhai operations per callback.
     pub rhai_operations: u64,
-    /// Lua VM instructions per callback (counted every [`Limits::lua_hook_interval`] instructions).
+    /// Lua VM instructions per callback, counted by a hook that runs once per
+    /// [`Limits::lua_hook_interval`] of them.
     pub lua_instructions: u64,
     pub lua_hook_interval: u32,
     /// Memory of the whole Lua state.
@@ -270,9 +271,9 @@ pub struct Limits {
     /// Files a recipe may import.
     pub max_imports: usize,
     /// Wall-clock time per callback run (not the top level: a load may legitimately take longer
-    /// than a frame); `None`: none. Checked every 256 operations (Rhai) or every
-    /// [`Limits::lua_hook_interval`] instructions (Lua), so a run may overshoot it by what those
-    /// take. Online sessions tie it to the frame period ([`Recipe::set_callback_time_budget`]);
+    /// than a frame); `None`: none. Checked every 256 operations (Rhai) and by the instruction
+    /// hook (Lua, once per [`Limits::lua_hook_interval`]), so a run may overshoot it by the work
+    /// between two checks. Online sessions tie it to the frame period ([`Recipe::set_callback_time_budget`]);
     /// offline runs leave it off (see above).
     pub callback_time_budget: Option<Duration>,
     /// A callback that runs out of its budget (operations, instructions or time) on this many frames
