@@ -99,10 +99,19 @@ const probe = () => page.evaluate((redPerS) => {
 
 const waitFor = (fn, arg, timeout, what) => waitInPage(page, fn, arg, timeout, what, 50);
 
-/** Presses the Play/Pause button. In the page (a DOM click, the same listener as a mouse click):
- *  Playwright's mouse click waits for the page to be still for two animation frames, which on
- *  software WebGL can take seconds and would blur the timings measured here. */
-const clickPlay = () => page.evaluate(() => document.getElementById('play').click());
+/** Presses the Play/Pause button if its label reads `label`; returns whether it pressed. In the
+ *  page (a DOM click, the same listener as a mouse click): Playwright's mouse click waits for the
+ *  page to be still for two animation frames, which on software WebGL can take seconds and would
+ *  blur the timings measured here. The label is tested and the button pressed in one turn of the
+ *  page's event loop: a label probed from node and a click sent after it can straddle the moment
+ *  the timeline reaches its end and stops itself (on a loaded machine that gap is long), and the
+ *  click would then start playback again from frame 0. */
+const pressIfLabel = (label) => page.evaluate((label) => {
+  const b = document.getElementById('play');
+  if (b.textContent !== label) return false;
+  b.click();
+  return true;
+}, label);
 
 /** Sets the timeline's slider to frame i as a user would (an input event). */
 const scrubTo = (i) => page.evaluate((i) => {
@@ -187,9 +196,9 @@ try {
     // caught by the paused checks, which hold to 20 ms.
     const tolPlaying = 0.25 + 0.45 + 1 / (rate || 100) + 0.03;
     await scrubTo(Math.floor(frameCount * 0.1));
-    await clickPlay();
+    const pressedPlay = await pressIfLabel('Play');
     const playing = await waitFor(() => !document.getElementById('video').paused, null, 5000, 'the video to play');
-    check('play starts the video', playing);
+    check('play starts the video', pressedPlay && playing, `pressed Play ${pressedPlay}`);
     let worst = 0;
     let advanced = 0;
     let last = null;
@@ -206,8 +215,8 @@ try {
     check('while playing, the video advances', advanced >= 5, `${advanced} of 11 probes later than the one before`);
     await page.screenshot({ path: path.join(outDir, 'viewer_video_playing.png') });
     // Pause, unless the timeline already reached its end and stopped by itself (on a slow machine
-    // the probes above can outlast the run): clicking then would start it again.
-    if ((await probe()).playing === 'Pause') await clickPlay();
+    // the probes and the screenshot above can outlast the run): clicking then would start it again.
+    await pressIfLabel('Pause');
     const pausedOk = await waitFor(() => document.getElementById('video').paused, null, 3000, 'the video to pause');
     const t1 = (await probe()).currentTime;
     await sleep(500);
@@ -219,12 +228,13 @@ try {
     // Speed: the video's playback rate follows the timeline's.
     await scrubTo(Math.floor(frameCount * 0.1));
     await page.selectOption('#speed', '2');
-    await clickPlay();
+    const started = await pressIfLabel('Play');
     await sleep(300);
     p = await probe();
     const videoRate = await page.evaluate(() => document.getElementById('video').playbackRate);
-    check('2× speed plays the video at 2×', videoRate === 2 && !p.paused, `playbackRate ${videoRate}`);
-    await clickPlay();
+    check('2× speed plays the video at 2×', started && videoRate === 2 && !p.paused,
+      `playbackRate ${videoRate}, paused ${p.paused}, pressed Play ${started}`);
+    await pressIfLabel('Pause');
     check('no errors in the page console', consoleErrors.length === 0, consoleErrors.slice(0, 3).join(' | '));
   } else {
     throw new Error(`usage: video.spec.mjs make OUT.webm | check (not ${mode})`);
