@@ -222,19 +222,36 @@ fn a_prior_of_other_subjects_halves_the_error_on_a_real_walk() {
     let dirs = [project().join("scripts")];
     let base = EvalOptions { sensors: VR_SENSORS.into(), ..EvalOptions::default() };
     let without = eval::evaluate(&truth, &recipe, &dirs, &base).expect("without").prioritized;
-    let with = eval::evaluate(&truth, &recipe, &dirs, &EvalOptions { prior: Some(Arc::new(data)), ..base })
+    let data = Arc::new(data);
+    let with = eval::evaluate(&truth, &recipe, &dirs, &EvalOptions { prior: Some(data.clone()), ..base.clone() })
         .expect("with")
         .prioritized;
+    // The same recipe with the feet left unheld.
+    let text = std::fs::read_to_string(&recipe).expect("recipe");
+    assert!(text.contains("prior(#{});"), "vr_three_point.rhai calls prior(#{{}})");
+    let dir = std::env::temp_dir().join(format!("primo_prior_contacts_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let unheld_recipe = dir.join("vr_unheld.rhai");
+    std::fs::write(&unheld_recipe, text.replace("prior(#{});", "prior(#{ contacts: false });")).expect("write");
+    let unheld = eval::evaluate(&truth, &unheld_recipe, &dirs, &EvalOptions { prior: Some(data), ..base })
+        .expect("unheld")
+        .prioritized;
+    let _ = std::fs::remove_dir_all(&dir);
     eprintln!(
         "cmu_07_01, vr_three_point: MPJPE {:.2} cm without the prior, {:.2} cm with it (subject 07 left out); \
-         jitter {:.0} vs truth {:.0}; skating {:?} vs {:?} m/s",
+         jitter {:.0} vs truth {:.0}; skating {:?} without, {:?} with the prior, {:?} with it and unheld feet m/s",
         without.mpjpe_cm,
         with.mpjpe_cm,
         with.jitter_solved,
         with.jitter_truth,
         without.foot_skating_m_s,
-        with.foot_skating_m_s
+        with.foot_skating_m_s,
+        unheld.foot_skating_m_s
     );
+    // Held feet skate less than unheld ones (0.61 m/s unheld, 0.49 held when measured), and the hold
+    // moves no tracker: the levels are checked below against the run without any prior.
+    let (held, free) = (with.foot_skating_m_s.expect("contacts"), unheld.foot_skating_m_s.expect("contacts"));
+    assert!(held < 0.95 * free, "skating {held} m/s with held feet, {free} unheld");
     assert!(with.mpjpe_cm < 0.5 * without.mpjpe_cm, "{} vs {}", with.mpjpe_cm, without.mpjpe_cm);
     assert!(with.jitter_solved < 2.0 * with.jitter_truth, "{} vs {}", with.jitter_solved, with.jitter_truth);
     for level in [1, 2] {

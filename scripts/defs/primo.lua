@@ -87,7 +87,7 @@
 ---@field k? integer knn: neighbours blended (default 16)
 ---@field lambda? number ridge: regularisation relative to the features' variance (default 0.001)
 ---@field smoothing? number cut-off of the prediction's smoothing, Hz (default 4; 0: none)
----@field contacts? boolean hold the feet the prior finds planted at level priority (default false: see docs/prior.md)
+---@field contacts? boolean hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)
 ---@field free_joints? boolean set the joints no other constraint depends on to the prediction before the solve (default true)
 
 ---Options of primo.calibrate.

@@ -2,9 +2,9 @@
 //! sensed effectors' goals are turned into features, the model predicts a whole posture, and that
 //! prediction becomes constraints below the sensors:
 //!
-//! - at the request's level N, a foot the prior finds planted is held where it is (a fix-position
-//!   constraint, released when the prior lifts it): no skating while the database says the foot is
-//!   on the ground;
+//! - at the request's level N, a foot the prior finds planted is held where it planted (a
+//!   fix-position constraint, released when the prior lifts it), by the leg joints no sensor depends
+//!   on, so that it cannot disturb a sensor (`PriorRuntime::hold_feet`);
 //! - at level N + 1 (N without contacts), the body root at its predicted place in the heading frame;
 //! - below every level, every unlocked joint below the body root is attracted to its predicted value
 //!   in the last null space. At gain 1 that attraction is the least-squares solution of a level of
@@ -24,7 +24,7 @@ use super::model::{Model, ModelKind};
 use crate::kinematics::{forward_kinematics, wrap_angle, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
-use crate::tasks::{Task, TaskHandle, TaskKind, TaskSet};
+use crate::tasks::{Recruiting, Task, TaskHandle, TaskKind, TaskSet};
 use glam::{DQuat, DVec3};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -55,7 +55,7 @@ impl Default for PriorRequest {
             weight: 1.0,
             model: ModelKind::default(),
             smoothing_hz: 4.0,
-            contacts: false,
+            contacts: true,
             free_joints: true,
         }
     }
@@ -65,6 +65,10 @@ impl Default for PriorRequest {
 /// share near one half does not toggle the hold every frame).
 pub const PLANT_SHARE: f64 = 0.65;
 pub const RELEASE_SHARE: f64 = 0.35;
+/// Seconds a foot hold takes to ramp in and out (a few frames at 60 to 120 Hz).
+pub const CONTACT_RAMP_S: f64 = 0.08;
+/// Farthest a held ankle stays from where the predicted leg puts it, metres (see `hold_feet`).
+pub const CONTACT_LEASH_M: f64 = 0.1;
 /// Gain of the attraction to the predicted posture at weight 1 (share of the remaining difference
 /// taken per iteration). A full step (1) is the least-squares answer of a joint-target level, but the
 /// solver then spends the frame's iterations bringing the higher levels back after each long
@@ -117,6 +121,8 @@ pub struct PriorRuntime {
     poses: Vec<EffectorPose>,
     /// `free[j]`: joint `j` moves no constraint but the prior's pose ([`free_joints`]).
     free: Vec<bool>,
+    /// The joints each foot's hold may move: the free joints of its leg.
+    foot_joints: [Vec<usize>; 2],
     /// Queries answered and the microseconds they took (feature extraction and model).
     pub queries: u64,
     pub query_us: f64,
@@ -152,6 +158,7 @@ impl PriorRuntime {
             fk: FkBuffer::new(skeleton),
             poses: Vec::new(),
             free: Vec::new(),
+            foot_joints: [Vec::new(), Vec::new()],
             queries: 0,
             query_us: 0.0,
             nearest_m: 0.0,
@@ -325,9 +332,24 @@ impl PriorRuntime {
         // Degrees of freedom that no other constraint depends on (the legs under head and hand
         // trackers) take the prediction at once, in the posture the solve starts from; see
         // [`free_joints`] for why the attraction alone left them behind.
-        let (pose_task, root_tasks) = (self.posture_task, self.root_tasks);
-        let own_pose = |h: TaskHandle| pose_task == Some(h) || root_tasks.is_some_and(|(a, b)| a == h || b == h);
-        free_joints(skeleton, tasks, own_pose, &mut self.free);
+        let (pose_task, root_tasks, feet) = (self.posture_task, self.root_tasks, self.feet);
+        let own = |h: TaskHandle| {
+            pose_task == Some(h) || root_tasks.is_some_and(|(a, b)| a == h || b == h) || feet.contains(&Some(h))
+        };
+        free_joints(skeleton, tasks, own, &mut self.free);
+        // The joints a planted foot may move: the free ones of its leg (see `hold_feet`).
+        for (k, foot) in targets.feet.iter().enumerate() {
+            self.foot_joints[k].clear();
+            if let Some(ankle) = foot {
+                let free = &self.free;
+                self.foot_joints[k].extend(
+                    skeleton
+                        .chain_to_root(*ankle)
+                        .into_iter()
+                        .filter(|&j| free[j] && !locked.get(j).copied().unwrap_or(false)),
+                );
+            }
+        }
         if !request.free_joints {
             self.free.fill(false);
         }
@@ -412,44 +434,77 @@ impl PriorRuntime {
                 self.root_tasks = Some((a, b));
             }
         }
-        // Planted feet.
-        for (k, foot) in targets.feet.iter().enumerate() {
-            let share = y[targets.contact_slot + k];
-            let (Some(ankle), true) = (*foot, request.contacts) else {
+        if request.contacts {
+            forward_kinematics(skeleton, posture, &mut self.fk);
+        }
+        self.hold_feet(tasks, contact_level, request.contacts);
+        Ok(())
+    }
+
+    /// Planted feet: while the prior's planted share of a foot is high ([`PLANT_SHARE`], released
+    /// below [`RELEASE_SHARE`]), its ankle is held where it was when it planted, at the contact level.
+    ///
+    /// The hold recruits only the free joints of that leg (`foot_joints`, from [`free_joints`]):
+    /// joints that move no sensor. Its Jacobian is then zero on every degree of freedom a higher level
+    /// uses, so strict priority gives it its whole step and it cannot disturb the sensors, not even by
+    /// second-order effects. A hold that recruited the body root and the spine (every joint up the
+    /// chain) fought the head tracker whenever the head moved away from a planted foot, and levels 1
+    /// and 2 missed their tolerance on 3 to 11 % of the frames (docs/prior.md, "Foot contacts").
+    /// A foot with no free joint (a sensed ankle) is not held: its sensor plants it.
+    ///
+    /// Each hold ramps in and out over [`CONTACT_RAMP_S`], so a release does not snap the leg to the
+    /// prediction in one frame.
+    fn hold_feet(&mut self, tasks: &mut TaskSet, contact_level: u32, contacts: bool) {
+        let Some(fitted) = &self.fitted else { return };
+        for (k, foot) in fitted.targets.feet.iter().enumerate() {
+            let share = self.smoothed[fitted.targets.contact_slot + k];
+            let (Some(ankle), true, false) = (*foot, contacts, self.foot_joints[k].is_empty()) else {
                 if let Some(h) = self.feet[k].take() {
                     tasks.remove(h);
                 }
                 continue;
             };
-            match self.feet[k] {
-                None if share > PLANT_SHARE => {
+            let recruiting = Recruiting::Joints(self.foot_joints[k].clone());
+            let h = match self.feet[k] {
+                Some(h) => h,
+                None => {
                     let name = if k == 0 { "prior:left_foot" } else { "prior:right_foot" };
-                    self.feet[k] = Some(
-                        tasks.insert(
-                            Task::new(TaskKind::FixPosition {
-                                effector: ankle,
-                                local_offset_m: DVec3::ZERO,
-                                held_m: None,
-                            })
+                    let mut task =
+                        Task::new(TaskKind::FixPosition { effector: ankle, local_offset_m: DVec3::ZERO, held_m: None })
                             .with_name(name)
                             .with_priority(contact_level)
-                            .with_tolerance(0.001),
-                        ),
-                    );
+                            .with_tolerance(0.001)
+                            .with_ramp(CONTACT_RAMP_S);
+                    task.enabled = false;
+                    task.activation = 0.0;
+                    let h = tasks.insert(task);
+                    self.feet[k] = Some(h);
+                    h
                 }
-                Some(h) if share < RELEASE_SHARE => {
-                    tasks.remove(h);
-                    self.feet[k] = None;
+            };
+            let Some(t) = tasks.get_mut(h) else { continue };
+            t.priority = contact_level;
+            if t.recruiting != recruiting {
+                t.recruiting = recruiting;
+            }
+            let planted = t.enabled;
+            // On a leash: a held point more than CONTACT_LEASH_M from where the predicted leg puts the
+            // ankle is drawn after it, so the hold corrects the prediction's skating but never drags
+            // the leg to a place the body has left (a wrong contact, or a body root the prediction
+            // moved away); a jump back to the prediction would show as a jerk in the leg instead.
+            if let TaskKind::FixPosition { held_m: Some(held_m), .. } = &mut t.kind {
+                let predicted_m = self.fk.point_world(ankle, DVec3::ZERO);
+                let away_m = *held_m - predicted_m;
+                if away_m.length() > CONTACT_LEASH_M {
+                    *held_m = predicted_m + away_m * (CONTACT_LEASH_M / away_m.length());
                 }
-                Some(h) => {
-                    if let Some(t) = tasks.get_mut(h) {
-                        t.priority = contact_level;
-                    }
-                }
-                None => {}
+            }
+            if !planted && share > PLANT_SHARE {
+                tasks.activate(h);
+            } else if planted && share < RELEASE_SHARE {
+                tasks.deactivate(h);
             }
         }
-        Ok(())
     }
 
     /// The sensed effectors: joints with a position goal (and an orientation goal, when one is set)
@@ -718,6 +773,47 @@ mod tests {
             .insert(Task::new(TaskKind::CenterOfMass(ComTarget::Point { goal_m: DVec3::ZERO, horizontal_only: true })));
         free_joints(&s, &tasks, |h| h == hold, &mut free);
         assert!(free.iter().all(|f| !f));
+    }
+
+    /// A foot the prior finds planted is held by the free joints of its own leg only: nothing a
+    /// tracker hangs from is recruited, so the hold cannot move a tracker's level.
+    #[test]
+    fn a_planted_foot_is_held_by_its_own_leg_alone() {
+        let s = default_humanoid().expect("humanoid");
+        // Standing still with swinging arms: both feet are planted on every frame.
+        let clip: Vec<Posture> = (0..240)
+            .map(|f| {
+                let mut p = Posture::neutral(&s);
+                p.q[dof(&s, "l_shoulder", 0)] += 0.6 * (f as f64 / 20.0).sin();
+                p.clamp_to_limits(&s);
+                p
+            })
+            .collect();
+        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
+        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        let mut prior = PriorRuntime::new(data, &s).expect("runtime");
+        let mut tasks = trackers(&s, &clip[100]);
+        let mut posture = clip[100].clone();
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &PriorRequest::default()).expect("update");
+        let tracked: Vec<usize> = ["skullbase", "l_wrist", "r_wrist"].iter().map(|n| joint(&s, n)).collect();
+        for (name, ankle, hip) in [("prior:left_foot", "l_ankle", "l_hip"), ("prior:right_foot", "r_ankle", "r_hip")] {
+            let h = tasks.find(name).unwrap_or_else(|| panic!("{name} held"));
+            let t = tasks.get(h).expect("task");
+            assert!(t.enabled, "{name} planted");
+            assert!(matches!(t.kind, TaskKind::FixPosition { effector, .. } if effector == joint(&s, ankle)));
+            let Recruiting::Joints(joints) = &t.recruiting else { panic!("{name}: {:?}", t.recruiting) };
+            assert!(joints.contains(&joint(&s, hip)) && joints.contains(&joint(&s, ankle)), "{name}: {joints:?}");
+            // The leg, and the pelvis bone the two legs hang from (it carries no tracker), not the body
+            // root or the spine.
+            for &j in joints {
+                assert!(tracked.iter().all(|&e| !s.is_ancestor_or_self(j, e)), "{} moves a tracker", s.joint(j).name);
+            }
+        }
+        // Without contacts, no hold.
+        let request = PriorRequest { contacts: false, ..PriorRequest::default() };
+        prior.update(&s, &mut tasks, &mut posture, &locked, 1.0 / 60.0, s.up, &request).expect("update");
+        assert!(tasks.find("prior:left_foot").is_none() && tasks.find("prior:right_foot").is_none());
     }
 
     /// The legs under head and hand trackers take the prediction in the posture the solve starts from,

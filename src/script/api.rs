@@ -693,7 +693,7 @@ pub static PRIOR_KEYS: &[(&str, &str, &str)] = &[
     ("k", "integer", "knn: neighbours blended (default 16)"),
     ("lambda", "number", "ridge: regularisation relative to the features' variance (default 0.001)"),
     ("smoothing", "number", "cut-off of the prediction's smoothing, Hz (default 4; 0: none)"),
-    ("contacts", "boolean", "hold the feet the prior finds planted at level priority (default false: see docs/prior.md)"),
+    ("contacts", "boolean", "hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)"),
     ("free_joints", "boolean", "set the joints no other constraint depends on to the prediction before the solve (default true)"),
 ];
 
