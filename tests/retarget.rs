@@ -97,3 +97,23 @@ fn raised_hands_are_reached_after_the_first_frame_turns_the_body() {
     }
     assert!(m.mpjpe_cm < 12.0, "MPJPE {} cm", m.mpjpe_cm);
 }
+
+/// A dance clip retargeted onto the humanoid, solved by `six_point`: on some frames the spine and
+/// the legs are at their limits, and the lower levels' share of each step drove joints into their
+/// limits, the clamping loop took them from every level, and the next step freed them again; the
+/// feet (level 1) stood still up to 12.7 mm off until the solve stopped as stable. After such a
+/// stall the solver solves the levels down to the unmet one alone (`solver::solve`), and the feet
+/// are met on every frame.
+#[test]
+fn a_stall_at_the_limits_does_not_leave_the_feet_off() {
+    let Some(truth) = retargeted_truth("cmu_05_16_ccrig.bvh") else { return };
+    let options = primo::eval::EvalOptions {
+        sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle".into(),
+        ..Default::default()
+    };
+    let m = &evaluate(&truth, "six_point.rhai", options);
+    eprintln!("six_point on the retargeted dance: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
+    let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
+    assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames: {feet:?}");
+    assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
+}

@@ -367,6 +367,10 @@ impl Solver {
         let mut have_previous = false;
         let mut corrections = 0;
         let mut verified = true;
+        // After a stall that left a level outside its tolerance, one step solves the levels down to
+        // it alone (see below); once per level and frame, and only for levels above the last one.
+        let mut rescue_above = usize::MAX;
+        let mut rescued_level = None;
         while has_work && status != SolveStatus::NoTasks {
             // The first linearisation of a frame is followed by a step unless the warm start already
             // meets every task, so it builds the Jacobians at once (the errors come with them),
@@ -378,6 +382,19 @@ impl Solver {
             let mut jacobians_current = first;
             verified = true;
             let mut correct_levels = None;
+            let mut rescue = None;
+            // A rescue step that did not move its level on is undone, and the frame ends where it
+            // stalled (a goal out of reach, say, whose level no step can improve).
+            if let Some(i) = rescued_level.take() {
+                let improved = matches!((self.level_error.get(i), self.previous_level_error.get(i)),
+                    (Some(now), Some(before)) if *now < before * (1.0 - params.stall_ratio));
+                if !improved {
+                    posture.q.copy_from_slice(&self.q_previous);
+                    self.fk_current = false;
+                    status = SolveStatus::Stable;
+                    break;
+                }
+            }
             if have_previous {
                 match self.first_worse_level(slack_window(iterations, params.max_iterations)) {
                     Some(level) if corrections < 4 => {
@@ -401,8 +418,25 @@ impl Solver {
                         let plain = corrections == 0;
                         corrections = 0;
                         if plain && !self.progress(params.stall_ratio) {
-                            status = SolveStatus::Stable;
-                            break;
+                            // A stall with a level still outside its tolerance. Its own dofs may
+                            // meet it, but a lower level's share of each step can drive joints into
+                            // their limits, the clamping loop then takes those joints from every
+                            // level, and the next step frees them again: the active set cycles and
+                            // the level stands still. One step of the levels down to the unmet one
+                            // alone breaks the cycle. It is judged like any step against the stalled
+                            // posture, so a level that cannot be met (a goal out of reach) loses
+                            // nothing: the lower levels it disturbed are corrected or it is undone.
+                            match self.first_unmet_level() {
+                                Some(i) if i + 1 < self.level_error.len() && i < rescue_above => {
+                                    rescue = Some(i + 1);
+                                    rescue_above = i;
+                                    rescued_level = Some(i);
+                                }
+                                _ => {
+                                    status = SolveStatus::Stable;
+                                    break;
+                                }
+                            }
                         }
                         scale = (scale * 2.0).min(1.0);
                     }
@@ -424,7 +458,7 @@ impl Solver {
             if !jacobians_current {
                 self.linearize_all(skeleton, tasks, posture, params, true);
             }
-            let posture_dq = match correct_levels {
+            let posture_dq = match correct_levels.or(rescue) {
                 Some(levels) => {
                     self.stack.truncate_levels(levels);
                     None
@@ -543,6 +577,11 @@ impl Solver {
             }
         }
         None
+    }
+
+    /// The first level (index in solve order) whose error is outside its tolerance.
+    fn first_unmet_level(&self) -> Option<usize> {
+        self.level_error.iter().zip(&self.level_tolerance).position(|(e, t)| e > t)
     }
 
     /// True when some level's error decreased by more than `ratio` since the previous iteration.
