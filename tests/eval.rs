@@ -210,10 +210,23 @@ fn sparse_recipes_on_both_cmu_clips() {
             assert_eq!(p.recipe_errors, 0, "{recipe}");
             assert!(p.mpjpe_cm < bound, "{recipe} on {}: MPJPE {} cm", CLIPS[clip].file, p.mpjpe_cm);
             // The top level's residual, on every frame: the trackers are exact, so it is met to the
-            // recipe's tolerance (2 mm) except on cmu_01_01's frame 1, which jumps from the T-pose.
+            // recipe's tolerance (2 mm), with a margin for frames that end on their iteration cap.
             assert!(worst < 2.5, "{recipe}: level 1 worst {worst} mm");
             assert!(mean < 0.5, "{recipe}: level 1 mean {mean} mm");
         }
+    }
+}
+
+/// CMU 01_01 starts with a T-pose frame, and frame 1 is the motion's first, elsewhere: every sensor
+/// jumps. Solved with the 20 iterations of an ordinary offline frame, six_point's hands (level 4)
+/// were left 1.62 m (metres and radians combined) from their goals on frame 1. A frame whose sensors
+/// jumped is now solved as a first frame (`session::goals_jumped`), and every level is met on it.
+#[test]
+fn a_frame_after_a_cut_is_solved_as_a_first_frame() {
+    let Some(r) = suite_run(0, "six_point.rhai", Some(4), 1.0, false) else { return };
+    for level in &r.prioritized.levels {
+        eprintln!("cmu_01_01 after its T-pose, level {}: worst {:.2} mm", level.priority, level.residual_max * 1e3);
+        assert!(level.residual_max < 0.005, "level {} left {} off after the cut", level.priority, level.residual_max);
     }
 }
 

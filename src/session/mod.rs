@@ -111,6 +111,9 @@ pub struct Session {
     prior_warned: bool,
     /// Joints out of the solver's scope (helper bones, `lock`).
     locked: Vec<bool>,
+    /// The point goals of the last frame, by constraint: a frame whose goals jumped from them is a
+    /// cut ([`goals_jumped`]).
+    last_goals: Vec<(crate::tasks::TaskHandle, glam::DVec3)>,
 }
 
 impl Session {
@@ -151,6 +154,7 @@ impl Session {
             prior: None,
             prior_warned: false,
             locked: Vec::new(),
+            last_goals: Vec::new(),
         };
         s.refresh_params();
         s.refresh_filters();
@@ -332,7 +336,14 @@ impl Session {
         self.tasks.advance_ramps(dt);
         let t2 = Instant::now();
         let mut params = self.params.clone();
-        if self.frames == 0 {
+        let cut = goals_jumped(&self.tasks, &mut self.last_goals, dt) && self.frames > 0;
+        if cut && matches!(self.options.mode, Mode::Offline { .. }) {
+            self.messages.push(format!(
+                "frame {}: the sensors jumped (a cut or a new take): solved as a first frame",
+                frame.index
+            ));
+        }
+        if self.frames == 0 || (cut && matches!(self.options.mode, Mode::Offline { .. })) {
             params.max_iterations = params.max_iterations.max(self.options.first_frame_iterations);
             params.budget_us = None;
             // A performer facing away from the skeleton's front: the body is turned to the sensors
@@ -478,6 +489,46 @@ fn positions_first(
             task.kind = whole;
         }
     }
+}
+
+/// A point goal that moved faster than this since the last frame did not follow a body: no segment
+/// of a performer moves this fast (a boxer's fist peaks near 10 m/s), so the recording cut to
+/// another take or place (a bind pose before the motion, an edit, a tracker that found its origin
+/// again).
+const CUT_SPEED_M_S: f64 = 20.0;
+/// ... and further than this, so that a frame rate far above the body's own bandwidth (or a time
+/// stamp step near zero) does not make sensor noise a cut.
+const CUT_MIN_M: f64 = 0.25;
+
+/// Whether an enabled point goal (a sensor's position or pose) moved from where it was on the last
+/// frame further than [`CUT_MIN_M`] and faster than [`CUT_SPEED_M_S`]; records this frame's goals for
+/// the next. Offline, such a frame is solved as a first frame (its iteration cap, and the turn to face
+/// the sensors), so that the lower levels do not spend the frames after a cut catching up; the
+/// frame's message says when it happened.
+fn goals_jumped(tasks: &TaskSet, last: &mut Vec<(crate::tasks::TaskHandle, glam::DVec3)>, dt_s: f64) -> bool {
+    let reach_m = CUT_MIN_M.max(CUT_SPEED_M_S * dt_s);
+    let mut jumped = false;
+    let mut k = 0;
+    for (h, t) in tasks.iter() {
+        let goal_m = match &t.kind {
+            TaskKind::Position { goal_m, .. } | TaskKind::Pose { goal_m, .. } if t.enabled && !t.goal_missing => {
+                *goal_m
+            }
+            _ => continue,
+        };
+        if let Some((_, before_m)) = last.iter().find(|(g, _)| *g == h) {
+            jumped |= (goal_m - *before_m).length() > reach_m;
+        }
+        // This frame's goals replace the last frame's in place; `last` is reused between frames.
+        if k < last.len() {
+            last[k] = (h, goal_m);
+        } else {
+            last.push((h, goal_m));
+        }
+        k += 1;
+    }
+    last.truncate(k);
+    jumped
 }
 
 /// Offline, a frame whose highest level is still outside its tolerance when the iteration cap
