@@ -297,12 +297,17 @@ fn the_game_rig_gets_locks_and_limits_that_fit_its_motion() {
     }
 }
 
-/// The same on the CMU skeleton, whose zero pose is a T-pose with its frames along the world.
+/// The same on the CMU skeleton, whose zero pose is a T-pose with its frames along the world. Its
+/// lumbar joint `LowerBack` starts at the hips' centre like a duplicate pelvis, but it carries the
+/// spine, not the legs: it stays free (locked, six_point's head met its tolerance on a third of the
+/// frames of this clip).
 #[test]
 fn the_cmu_skeleton_gets_limits_that_fit_its_motion() {
     let Some(path) = shared("bvh/cmu_01_01.bvh") else { return };
     let clip = read_bvh(&path, 0.0254 / 0.45).unwrap_or_else(|e| panic!("{e}"));
     let s = &clip.skeleton;
+    let lower_back = s.joint_index("LowerBack").expect("LowerBack");
+    assert!(s.joint(lower_back).offset_m.length() < 0.01 && !s.is_locked(lower_back), "LowerBack should be free");
     let hinges = hinge_dofs(s);
     assert!(hinges.len() >= 4, "{hinges:?}");
     let slack = 5f64.to_radians();

@@ -20,8 +20,11 @@
 //!   carries the body above it, whatever its name);
 //! - every joint with degrees of freedom below a wrist or below a toe joint
 //!   (`l_metatarsophalangeal`) is a digit;
-//! - a joint with rotations whose parent is the pelvis (`humanoid_root`) and whose offset from it is
-//!   under a centimetre is a duplicate pelvis.
+//! - a joint with rotations whose parent is the pelvis (`humanoid_root`), whose offset from it is
+//!   under a centimetre and which carries the legs but not the spine is a duplicate pelvis. The
+//!   spine test keeps the lumbar joint of rigs that start the spine at the hips' centre (CMU's
+//!   `LowerBack`, `vl5` in the alias tables): locked, the whole trunk lost its lowest bend, and
+//!   `six_point`'s head (level 3) met its tolerance on a third of the frames of CMU 01_01.
 
 use crate::skeleton::{DofKind, Skeleton};
 
@@ -77,7 +80,12 @@ pub fn helper_reason(skeleton: &Skeleton, joint: usize) -> Option<String> {
     }
     let pelvis = skeleton.joint_index("humanoid_root")?;
     let rotates = j.dofs.iter().any(|d| d.kind == DofKind::Rotation);
-    if j.parent == Some(pelvis) && rotates && j.offset_m.length() < 0.01 {
+    let carries = |names: &[&str]| {
+        names.iter().filter_map(|n| skeleton.joint_index(n)).any(|b| skeleton.is_ancestor_or_self(joint, b))
+    };
+    let carries_legs = carries(&["l_hip", "r_hip"]);
+    let carries_spine = carries(&["vl5", "vt10", "vc7", "skullbase"]);
+    if j.parent == Some(pelvis) && rotates && j.offset_m.length() < 0.01 && carries_legs && !carries_spine {
         return Some("duplicate pelvis (under 1 cm from humanoid_root)".into());
     }
     None
