@@ -366,7 +366,9 @@ impl PriorRuntime {
             self.reference[i] = posture.q[i];
         }
         let gain = (PRIOR_GAIN * request.weight).clamp(0.0, 1.0);
-        match self.posture_task.and_then(|h| tasks.get_mut(h)) {
+        // Goals change every frame through `goal_mut`, which does not mark the task set as changed:
+        // `get_mut` would make the solver rebuild its order and masks on every frame.
+        match self.posture_task.and_then(|h| tasks.goal_mut(h)) {
             Some(task) => {
                 if let TaskKind::Posture { reference, gain: g } = &mut task.kind {
                     reference.clone_from(&self.reference);
@@ -401,14 +403,15 @@ impl PriorRuntime {
         }
         match self.root_tasks {
             Some((a, b)) => {
-                if let Some(TaskKind::Position { goal_m: g, .. }) = tasks.get_mut(a).map(|t| &mut t.kind) {
+                if let Some(TaskKind::Position { goal_m: g, .. }) = tasks.goal_mut(a).map(|t| &mut t.kind) {
                     *g = goal_m;
                 }
-                if let Some(TaskKind::Orientation { goal: g, .. }) = tasks.get_mut(b).map(|t| &mut t.kind) {
+                if let Some(TaskKind::Orientation { goal: g, .. }) = tasks.goal_mut(b).map(|t| &mut t.kind) {
                     *g = goal;
                 }
                 for h in [a, b] {
-                    if let Some(t) = tasks.get_mut(h) {
+                    let changed = tasks.get(h).is_some_and(|t| t.priority != pose_level || t.weight != request.weight);
+                    if let (true, Some(t)) = (changed, tasks.get_mut(h)) {
                         t.priority = pose_level;
                         t.weight = request.weight;
                     }
@@ -464,7 +467,6 @@ impl PriorRuntime {
                 }
                 continue;
             };
-            let recruiting = Recruiting::Joints(self.foot_joints[k].clone());
             let h = match self.feet[k] {
                 Some(h) => h,
                 None => {
@@ -482,11 +484,15 @@ impl PriorRuntime {
                     h
                 }
             };
-            let Some(t) = tasks.get_mut(h) else { continue };
-            t.priority = contact_level;
-            if t.recruiting != recruiting {
-                t.recruiting = recruiting;
+            let joints = &self.foot_joints[k];
+            let changed = tasks.get(h).is_some_and(|t| {
+                t.priority != contact_level || !matches!(&t.recruiting, Recruiting::Joints(j) if j == joints)
+            });
+            if let (true, Some(t)) = (changed, tasks.get_mut(h)) {
+                t.priority = contact_level;
+                t.recruiting = Recruiting::Joints(joints.clone());
             }
+            let Some(t) = tasks.goal_mut(h) else { continue };
             let planted = t.enabled;
             // On a leash: a held point more than CONTACT_LEASH_M from where the predicted leg puts the
             // ankle is drawn after it, so the hold corrects the prediction's skating but never drags
