@@ -840,6 +840,8 @@ fn symmetric_eigen_ql(
             9..=12 => tridiagonalize_small::<12>(a, m, d, e),
             _ => tridiagonalize_small::<16>(a, m, d, e),
         }
+    } else if finite {
+        tridiagonalize_rows(a, m, d, e);
     } else {
         tridiagonalize(a, m, d, e);
     }
@@ -994,6 +996,111 @@ fn tridiagonalize_small<const W: usize>(v: &mut [f64], m: usize, d: &mut [f64], 
     }
     for (target, row) in v.chunks_exact_mut(m).zip(&w) {
         target.copy_from_slice(&row[..m]);
+    }
+}
+
+/// [`tridiagonalize`]'s contract for a finite `v` of any size (its largest entry within `[1e-100,
+/// 1e100]`, as [`symmetric_eigen`] scales it), with the reflections of [`tridiagonalize_small`]
+/// on contiguous rows of length `m`.
+///
+/// EISPACK's `tred2` accumulates each entry of `A v` and of the transformation as one sum along a
+/// row, a chain of dependent additions (about `2 m^3 / 3` of them, at the add latency each); for a
+/// 50 x 50 matrix that was nine tenths of [`symmetric_eigen`]. Here `p = beta A v` is built as a
+/// sum of rows of `A` scaled by `v_j` (`A` is symmetric), and the rank-two update and the
+/// accumulation are row updates: every inner loop is elementwise over a contiguous row, which the
+/// compiler vectorises, and the only dot products left (one per row of the transformation and
+/// reflection) go through [`dot`]'s independent accumulators. It does `m^3` multiply-adds for the
+/// reduction (the full square, not the triangle `tred2` walks) and `2 m^3 / 3` for the
+/// transformation.
+///
+/// Each reflector is kept in the row it reduced (row `k`, columns `0..k`) with its `beta` on the
+/// diagonal, and the transformation `H_2 H_3 ... H_(m-1)` is then built in place from the top-left
+/// corner, whose block `[0, k)^2` is the only part of `H_2 ... H_(k-1)` that differs from the
+/// identity and never reaches a reflector not yet applied.
+fn tridiagonalize_rows(v: &mut [f64], m: usize, d: &mut [f64], e: &mut [f64]) {
+    if m == 0 {
+        return;
+    }
+    let v = &mut v[..m * m];
+    let mut p_store = [0.0f64; QL_MAX];
+    let mut q_store = [0.0f64; QL_MAX];
+    for k in (2..m).rev() {
+        d[k] = v[k * m + k];
+        let (head, tail) = v.split_at_mut(k * m);
+        let x = &mut tail[..k];
+        let pivot = x[k - 1];
+        if x[..k - 1].iter().all(|&t| t == 0.0) {
+            // Already tridiagonal in this row: no reflection (beta 0).
+            e[k] = pivot;
+            tail[k] = 0.0;
+            continue;
+        }
+        let xx = dot(x, x);
+        let norm = xx.sqrt();
+        let alpha = if pivot > 0.0 { -norm } else { norm };
+        x[k - 1] = pivot - alpha;
+        let beta = 1.0 / (xx + pivot.abs() * norm);
+        e[k] = alpha;
+        let x = &tail[..k];
+        // p = beta A v, as the sum of the rows of the active block scaled by v_j.
+        let p = &mut p_store[..k];
+        p.fill(0.0);
+        for (row, &vj) in head.chunks_exact(m).zip(x) {
+            for (pc, &a) in p.iter_mut().zip(&row[..k]) {
+                *pc += vj * a;
+            }
+        }
+        for pc in p.iter_mut() {
+            *pc *= beta;
+        }
+        let half = 0.5 * beta * dot(p, x);
+        let q = &mut q_store[..k];
+        for ((qc, &pc), &xc) in q.iter_mut().zip(p.iter()).zip(x) {
+            *qc = pc - half * xc;
+        }
+        // A <- A - v q^T - q v^T on the active block.
+        for ((row, &vj), &qj) in head.chunks_exact_mut(m).zip(x).zip(q.iter()) {
+            for ((a, &qc), &xc) in row[..k].iter_mut().zip(q.iter()).zip(x) {
+                *a -= vj * qc + qj * xc;
+            }
+        }
+        tail[k] = beta;
+    }
+    d[0] = v[0];
+    if m >= 2 {
+        d[1] = v[m + 1];
+        e[1] = v[m];
+    }
+    e[0] = 0.0;
+    // The transformation W = H_2 H_3 ... H_(m-1), as rows, applied from the left to right: W <- W H_k
+    // touches only the block [0, k)^2, where row k - 1 joins as the identity's row.
+    v[0] = 1.0;
+    for k in 1..=m {
+        // Index k - 1 joins the block (for k = 1, row 0 is already set).
+        if k >= 2 {
+            for i in 0..k - 1 {
+                v[i * m + k - 1] = 0.0;
+            }
+            let row = &mut v[(k - 1) * m..(k - 1) * m + k];
+            row.fill(0.0);
+            row[k - 1] = 1.0;
+        }
+        if k == m || k < 2 {
+            continue;
+        }
+        let (head, tail) = v.split_at_mut(k * m);
+        let beta = tail[k];
+        if beta == 0.0 {
+            continue;
+        }
+        let x = &tail[..k];
+        for row in head.chunks_exact_mut(m) {
+            let row = &mut row[..k];
+            let y = beta * dot(row, x);
+            for (a, &xc) in row.iter_mut().zip(x) {
+                *a -= y * xc;
+            }
+        }
     }
 }
 
@@ -1479,6 +1586,9 @@ mod tests {
                 let mut general = g.clone();
                 tridiagonalize(&mut general, m, &mut d, &mut e);
                 check_tridiagonal(&g, &general, &d, &e, m, "tred2");
+                let mut rows = g.clone();
+                tridiagonalize_rows(&mut rows, m, &mut d, &mut e);
+                check_tridiagonal(&g, &rows, &d, &e, m, "rows");
 
                 let (mut vectors, mut values) = (vec![0.0; m * m], vec![0.0; m]);
                 symmetric_eigen(&mut g.clone(), m, Some(&mut vectors), &mut values);
@@ -1499,6 +1609,58 @@ mod tests {
                         (tiny_values[k] - expected).abs() <= 1e-14 * values[0] * 1e-200,
                         "m = {m}: scaled eigenvalue {k}: {tiny_values:?} against {values:?}"
                     );
+                }
+            }
+        }
+    }
+
+    /// The row-wise reduction of the larger matrices meets the same contract, and symmetric_eigen
+    /// built on it agrees with the Jacobi method, on full-rank and rank-deficient Gram matrices and
+    /// on one with exactly zero rows and columns (a dof that no row of a level moves).
+    #[test]
+    fn row_wise_tridiagonal_reduction_of_larger_matrices() {
+        for m in [17usize, 23, 31, 44, 50, 64] {
+            for kind in 0..3 {
+                let cols = m + 5;
+                let mut b: Vec<f64> = (0..m * cols).map(|i| ((i * 37 % 101) as f64 / 101.0 - 0.5) * 0.3).collect();
+                if kind == 1 {
+                    for r in m - 5..m {
+                        for c in 0..cols {
+                            b[r * cols + c] = 0.5 * b[c] - 0.25 * b[cols + c];
+                        }
+                    }
+                }
+                let mut g = vec![0.0; m * m];
+                gram(&b, m, cols, &mut g);
+                if kind == 2 {
+                    for zero in [0, m / 2, m - 1] {
+                        for i in 0..m {
+                            g[zero * m + i] = 0.0;
+                            g[i * m + zero] = 0.0;
+                        }
+                    }
+                }
+                let (mut d, mut e) = (vec![0.0; m], vec![0.0; m]);
+                let mut rows = g.clone();
+                tridiagonalize_rows(&mut rows, m, &mut d, &mut e);
+                check_tridiagonal(&g, &rows, &d, &e, m, "rows");
+                let (mut vectors, mut values) = (vec![0.0; m * m], vec![0.0; m]);
+                symmetric_eigen(&mut g.clone(), m, Some(&mut vectors), &mut values);
+                let (mut jacobi_vectors, mut jacobi_values) = (vec![0.0; m * m], vec![0.0; m]);
+                jacobi_eigen(&mut g.clone(), m, Some(&mut jacobi_vectors), &mut jacobi_values);
+                for k in 0..m {
+                    assert!(
+                        (values[k] - jacobi_values[k]).abs() <= 1e-13 * jacobi_values[0],
+                        "m = {m}, kind {kind}: eigenvalue {k}: {} against {}",
+                        values[k],
+                        jacobi_values[k]
+                    );
+                    let v = &vectors[k * m..(k + 1) * m];
+                    // A v = lambda v, to rounding.
+                    for i in 0..m {
+                        let av = dot(&g[i * m..(i + 1) * m], v);
+                        assert!((av - values[k] * v[i]).abs() <= 1e-13 * jacobi_values[0], "m = {m}: A v_{k}");
+                    }
                 }
             }
         }
