@@ -635,3 +635,78 @@ fn step_is_continuous_as_q_arrives_on_a_limit() {
     }
     assert!(compared > 1000, "too few comparable cases ({compared})");
 }
+
+/// Tall levels, more rows than dofs as a full marker set on one level makes them: 123 x 50
+/// Jacobians whose columns are scaled from 1 down to about 3e-3 (so that several singular values
+/// fall inside the damping region) with every ninth column zero (a dof no marker moves), alone or
+/// below a 3-row level, with binding limits on a third of the dofs and a posture term in half the
+/// cases, under both continuous laws and constant damping. The solver takes these levels to its
+/// normal-matrix path; the step equals the reference loop's to 1e-9 relative.
+#[test]
+fn tall_levels_match_the_reference() {
+    let mut rng = Rng(1905);
+    let laws = [DAMPING_LAWS[0], DAMPING_LAWS[1], DAMPING_LAWS[2]];
+    let (mut compared, mut damped, mut clamped, mut below_a_level) = (0, 0, 0, 0);
+    let mut worst = 0.0f64;
+    for case_index in 0..18 {
+        let (n, m) = (50, 123);
+        let params = laws[case_index % laws.len()];
+        let column_scale: Vec<f64> =
+            (0..n).map(|c| if c % 9 == 4 { 0.0 } else { 10f64.powf(rng.uniform(-2.5, 0.0)) }).collect();
+        let tall = Level {
+            jacobian: DMatrix::from_fn(m, n, |_, c| rng.uniform(-0.3, 0.3) * column_scale[c]),
+            error: DVector::from_fn(m, |_, _| rng.uniform(-0.05, 0.05)),
+        };
+        let region = match params.damping {
+            Damping::Continuous { region, .. } => region,
+            Damping::Constant(_) => f64::INFINITY,
+        };
+        let singular_values = tall.jacobian.clone().svd(false, false).singular_values;
+        damped += usize::from(singular_values.iter().any(|&s| s > 1e-12 && s < region));
+        let levels = if case_index % 2 == 1 {
+            below_a_level += 1;
+            let top = Level {
+                jacobian: DMatrix::from_fn(3, n, |_, _| rng.uniform(-1.0, 1.0)),
+                error: DVector::from_fn(3, |_, _| rng.uniform(-0.05, 0.05)),
+            };
+            vec![top, tall]
+        } else {
+            vec![tall]
+        };
+        let mut problem = Problem::unlimited(levels);
+        for j in 0..n {
+            if rng.unit() < 0.33 {
+                problem.lo[j] = -rng.uniform(0.002, 0.05);
+                problem.hi[j] = rng.uniform(0.002, 0.05);
+            }
+        }
+        if case_index % 4 < 2 {
+            problem.posture = Some((0..n).map(|_| rng.uniform(-0.3, 0.3)).collect());
+        }
+        let (expected, passes) = reference_step(&problem, &params);
+        if on_a_knife_edge(&problem, &expected, 1e-9) {
+            continue;
+        }
+        let got = solve(&problem, &params);
+        assert!(got.info.finite, "case {case_index}");
+        let scale = norm(&expected).max(1e-3);
+        let difference = distance(&got.dq, &expected);
+        worst = worst.max(difference / scale);
+        assert!(
+            difference <= 1e-9 * scale,
+            "case {case_index} ({:?}, {} levels): |dq - reference| = {difference:e} (|reference| {scale:e}, \
+             {passes} reference passes, solver {:?})",
+            params.damping,
+            problem.levels.len(),
+            got.info
+        );
+        compared += 1;
+        clamped += usize::from(got.info.clamped > 0);
+    }
+    eprintln!(
+        "tall levels: compared {compared}, {damped} with damped singular values, {clamped} with clamps, \
+         {below_a_level} below another level; worst relative difference {worst:e}"
+    );
+    assert!(compared >= 16, "too many knife-edge cases ({compared} compared)");
+    assert!(damped >= 10 && clamped >= 8, "damping ({damped}) or limits ({clamped}) rarely acted");
+}

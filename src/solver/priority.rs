@@ -40,6 +40,12 @@
 //!    `V diag(sigma / (sigma^2 + lambda^2)) U^T dx_hat` with `V = Jt^T U diag(1 / sigma)`), and the
 //!    basis vectors `w_k / sigma_k` for the `sigma_k` above the rank threshold.
 //!
+//! A level with more rows than `Jt` can have rank (the free dofs less the basis so far; a full
+//! marker set on one level, say) has a singular `G`, so step 3 could only fail: such a level skips
+//! it, and when fewer of `Jt`'s columns than its rows are nonzero it is solved on the `k x k`
+//! normal matrix `Jt^T Jt` of those `k` columns instead of the `m x m` Gram matrix (same singular
+//! values and right singular vectors; see `PrioritySolver::solve_level_normal`).
+//!
 //! Both paths compute the same step in exact arithmetic; the Cholesky path only skips the eigen-solver
 //! (the most expensive part by far) for levels that are not near a singularity. New basis vectors are
 //! orthogonalised against the level's earlier ones (Gram-Schmidt, repeated on cancellation), and
@@ -459,6 +465,8 @@ pub struct PrioritySolver {
     free: Vec<bool>,
     /// `1.0` for a free dof, else `0.0`: multiplies a Jacobian row to zero its non-free columns.
     free_mask: Vec<f64>,
+    /// Free dofs of the current pass: `free_count - basis.len` bounds a level's rank.
+    free_count: usize,
     clamped: Vec<bool>,
     /// The limit a clamped dof sits at.
     clamp_value: Vec<f64>,
@@ -498,12 +506,17 @@ pub struct PrioritySolver {
     solution: Vec<f64>,
     /// The projected posture term (`n`).
     posture: Vec<f64>,
-    /// `Jt^T Jt` (`n x n`) for levels with more rows than degrees of freedom, destroyed by the
-    /// eigen-solver; its eigenvectors as rows (`n x n`) and eigenvalues (`n`).
+    /// For a level with more rows than its rank can reach (see `solve_level_normal`): the columns
+    /// of `Jt` that are not identically zero (`n`), those columns as rows (`n x max_rows`),
+    /// `Jt^T Jt` on them (`n x n`, destroyed by the eigen-solver), its eigenvectors as rows
+    /// (`n x n`) and eigenvalues (`n`), and one eigenvector spread back over all `n` dofs.
+    active_columns: Vec<usize>,
+    columns: Vec<f64>,
     normal: Vec<f64>,
     normal_vectors: Vec<f64>,
     normal_values: Vec<f64>,
-    /// `Jt^T dx_hat` (`n`).
+    spread: Vec<f64>,
+    /// `Jt^T dx_hat` on the active columns (`n`).
     gradient: Vec<f64>,
     /// A row's Gram-Schmidt coefficients against its level's earlier basis vectors (`max_rows`).
     gs_coefficients: Vec<f64>,
@@ -579,13 +592,17 @@ impl PrioritySolver {
         self.arrival.set.reserve(2 * n);
         grow(&mut self.sigma_floor, levels, 0.0);
         grow(&mut self.level_threshold, levels, 0.0);
-        if max_rows > n {
-            grow(&mut self.normal, n * n, 0.0);
-            grow(&mut self.normal_vectors, n * n, 0.0);
-            grow(&mut self.normal_values, n, 0.0);
-            grow(&mut self.gradient, n, 0.0);
-            grow(&mut self.left, max_rows, 0.0);
-        }
+        // The normal-matrix path takes levels with fewer active columns than rows.
+        let active_max = n.min(max_rows);
+        self.active_columns.clear();
+        self.active_columns.reserve(n);
+        grow(&mut self.columns, active_max * max_rows, 0.0);
+        grow(&mut self.normal, active_max * active_max, 0.0);
+        grow(&mut self.normal_vectors, active_max * active_max, 0.0);
+        grow(&mut self.normal_values, active_max, 0.0);
+        grow(&mut self.gradient, active_max, 0.0);
+        grow(&mut self.spread, n, 0.0);
+        grow(&mut self.left, max_rows, 0.0);
     }
 
     /// One linearised step.
@@ -727,6 +744,7 @@ impl PrioritySolver {
             self.free_mask[j] = if free { 1.0 } else { 0.0 };
             self.dq[j] = if self.clamped[j] { self.clamp_value[j] - q[j] } else { 0.0 };
         }
+        self.free_count = self.free[..n].iter().filter(|&&f| f).count();
         self.basis.len = 0;
         self.gram_offset[0] = 0;
 
@@ -813,6 +831,25 @@ impl PrioritySolver {
         }
         let noise = NOISE * n as f64 * masked_norm_squared.sqrt();
 
+        // Jt = J P_(i-1) has rank at most `reachable`, the rank of P_(i-1). A level with more rows
+        // has a singular m x m Gram matrix, whose shifted Cholesky factorisation can only fail: it
+        // is solved on its n x n normal matrix when fewer columns than rows are nonzero, else by the
+        // eigen path directly.
+        let reachable = self.free_count.saturating_sub(self.basis.len);
+        let overdetermined = m > reachable;
+        if overdetermined {
+            self.active_columns.clear();
+            self.active_columns.extend((0..n).filter(|&c| restricted.chunks_exact(n).any(|row| row[c] != 0.0)));
+            if self.active_columns.len() < m {
+                let (rank, floor, threshold) = self.solve_level_normal(m, n, params, noise);
+                self.sigma_floor[level] = floor;
+                self.level_threshold[level] = threshold;
+                // Rank below m: the level's smallest singular value is 0.
+                return (rank, 0.0);
+            }
+        }
+
+        let restricted = &self.restricted_jacobian[..m * n];
         let gram = &mut self.gram[..m * m];
         linalg::gram(restricted, m, n, gram);
         // sigma_max^2 <= trace(G), so this bounds the rank threshold from above.
@@ -830,19 +867,13 @@ impl PrioritySolver {
         // level, typically one that asks for more than the freedom left to it, skips the
         // factorisation that could only fail (at or before that row's pivot).
         let short_row = (0..m).any(|i| gram[i * m + i] <= tau * tau);
-        let cholesky_path = !short_row && linalg::cholesky(gram, m, -(tau * tau), factor);
+        let cholesky_path = !overdetermined && !short_row && linalg::cholesky(gram, m, -(tau * tau), factor);
         if cholesky_path {
             self.level_gram[self.gram_offset[level]..self.gram_offset[level + 1]].copy_from_slice(gram);
             // Every singular value exceeds tau, which bounds the rank threshold from above.
             self.sigma_floor[level] = tau;
             self.level_threshold[level] = threshold_bound;
             (self.solve_level_cholesky(m, n, constant_lambda_squared), f64::NAN)
-        } else if m > n {
-            let (rank, floor, threshold) = self.solve_level_normal(m, n, params, noise);
-            self.sigma_floor[level] = floor;
-            self.level_threshold[level] = threshold;
-            // The smallest singular value of an `m x n` level with `m > n` is 0.
-            (rank, 0.0)
         } else {
             let (rank, sigma_min, floor, threshold) = self.solve_level_eigen(m, n, params, noise);
             self.sigma_floor[level] = floor;
@@ -1145,47 +1176,58 @@ impl PrioritySolver {
         (rank, sigma_min, floor, threshold)
     }
 
-    /// A tall level (`m > n` rows, for example every marker of a full marker set on one level): the
-    /// same damped solution and basis from the eigen-decomposition of the `n x n` matrix
-    /// `N = Jt^T Jt` instead of the `m x m` Gram matrix, `O(n^3 + m n^2)` instead of `O(m^3)`. Its
-    /// eigenvalues are the squared singular values and its eigenvectors the right singular vectors
-    /// `v_k`, so `w_k = Jt^T u_k = sigma_k v_k` and `u_k . dx_hat = v_k . (Jt^T dx_hat) / sigma_k`: the
-    /// step `sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)` becomes
+    /// A level with more rows than its rank can reach (every marker of a full marker set on one
+    /// level, say) and fewer active columns `A` (those of `Jt` not identically zero) than rows: the
+    /// same damped solution and basis from the eigen-decomposition of the `k x k` normal matrix
+    /// `N = Jt_A^T Jt_A` instead of the `m x m` Gram matrix, `O(m k^2 + k^3)` instead of
+    /// `O(m^2 n + m^3)`. A zero column only adds a zero row and column to `Jt^T Jt`, that is a zero
+    /// eigenvalue (no information, no basis vector), so leaving it out changes nothing but the
+    /// work. The eigenvalues of `N` are the squared singular values and its eigenvectors the right
+    /// singular vectors `v_k`, so `w_k = Jt^T u_k = sigma_k v_k` and
+    /// `u_k . dx_hat = v_k . (Jt^T dx_hat) / sigma_k`: the step
+    /// `sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)` becomes
     /// `sum_k v_k (v_k . g) / (sigma_k^2 + lambda_k^2)` with `g = Jt^T dx_hat`, and the basis gets the
-    /// unit `v_k` above the rank threshold. Both matrices square the condition number, so the two
-    /// paths resolve the same singular values. Returns the rank, the smallest singular value above
-    /// `noise` (infinite when none) and the rank threshold.
+    /// `v_k` above the rank threshold, orthonormal as the eigen-solver returns them (so without
+    /// Gram-Schmidt among them).
+    ///
+    /// `N` squares the condition: its eigenvalues come out within about `k eps |N|` of the exact
+    /// ones, so a singular value below `sqrt(k eps) sigma_max` (about `1e-7 sigma_max` for 50 dofs)
+    /// cannot be told from zero, and the directions the level does not move at all (those the
+    /// levels above took, for one) come out there rather than at `eps |Jt|`. Such values count as
+    /// noise on this path: left out of the solution and the basis, like the singular values at
+    /// rounding of the Gram path, instead of being inverted with damping as if they were real.
+    /// Returns the rank, the smallest singular value above the noise (infinite when none) and the
+    /// rank threshold.
     fn solve_level_normal(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64) {
+        let k = self.active_columns.len();
+        if k == 0 {
+            // Jt = 0: nothing to solve and nothing taken from the levels below.
+            return (0, f64::INFINITY, params.rank_abs);
+        }
+        // The active columns as rows, so that N is the Gram matrix of rows of length m (long dot
+        // products, the fast kernel) and g is a matrix-vector product.
         let restricted = &self.restricted_jacobian[..m * n];
-        let normal = &mut self.normal[..n * n];
-        normal.fill(0.0);
-        // Upper triangle by rank-one updates, one contiguous axpy per nonzero entry, then mirrored.
-        for row in restricted.chunks_exact(n) {
-            for (a, &ra) in row.iter().enumerate() {
-                if ra != 0.0 {
-                    linalg::axpy(ra, &row[a..], &mut normal[a * n + a..(a + 1) * n]);
-                }
+        let columns = &mut self.columns[..k * m];
+        for (i, row) in restricted.chunks_exact(n).enumerate() {
+            for (a, &c) in self.active_columns.iter().enumerate() {
+                columns[a * m + i] = row[c];
             }
         }
-        for a in 0..n {
-            for b in a + 1..n {
-                normal[b * n + a] = normal[a * n + b];
-            }
-        }
-        let vectors = &mut self.normal_vectors[..n * n];
-        let values = &mut self.normal_values[..n];
-        linalg::symmetric_eigen(normal, n, Some(&mut *vectors), values);
-        let gradient = &mut self.gradient[..n];
-        gradient.fill(0.0);
-        linalg::mat_t_vec_add(restricted, n, &self.compensated[..m], gradient);
+        let normal = &mut self.normal[..k * k];
+        linalg::gram(columns, k, m, normal);
+        let vectors = &mut self.normal_vectors[..k * k];
+        let values = &mut self.normal_values[..k];
+        linalg::symmetric_eigen(normal, k, Some(&mut *vectors), values);
+        let gradient = &mut self.gradient[..k];
+        linalg::mat_vec(columns, m, &self.compensated[..m], gradient);
         let sigma_max = values.first().map_or(0.0, |v| v.max(0.0).sqrt());
         let threshold = params.rank_abs.max(params.rank_rel * sigma_max);
+        let noise = noise.max((NOISE * k as f64).sqrt() * sigma_max);
 
-        let dq = &mut self.dq[..n];
         let start = self.basis.len;
         let mut rank = 0;
         let mut floor = f64::INFINITY;
-        for (v, &value) in vectors.chunks_exact(n).zip(values.iter()) {
+        for (v, &value) in vectors.chunks_exact(k).zip(values.iter()) {
             let s = value.max(0.0).sqrt();
             if s.is_nan() || s <= noise {
                 continue;
@@ -1194,15 +1236,27 @@ impl PrioritySolver {
             let lambda_squared = params.damping.lambda_squared(s);
             if lambda_squared > 0.0 || s >= threshold {
                 let coefficient = linalg::dot(v, gradient) / (s * s + lambda_squared);
-                linalg::axpy(coefficient, v, dq);
+                for (&c, &vc) in self.active_columns.iter().zip(v) {
+                    self.dq[c] += coefficient * vc;
+                }
             }
             if s >= threshold {
                 // The rounding of v along the old basis is bounded through u = Jt v / sigma, as on
-                // the Gram path.
-                let left = &mut self.left[..m];
-                linalg::mat_vec(restricted, n, v, left);
-                let inherited: f64 = left.iter().zip(&self.row_error[..m]).map(|(u, r)| (u / s).abs() * r).sum();
-                if self.basis.append(start, v, 1.0, inherited / s, 0.5, Orthogonality::Unknown, None).is_some() {
+                // the Gram path; with no old basis there is nothing to bound.
+                let inherited = if start == 0 {
+                    0.0
+                } else {
+                    let left = &mut self.left[..m];
+                    left.fill(0.0);
+                    linalg::mat_t_vec_add(columns, m, v, left);
+                    left.iter().zip(&self.row_error[..m]).map(|(u, r)| (u / s).abs() * r).sum()
+                };
+                let spread = &mut self.spread[..n];
+                spread.fill(0.0);
+                for (&c, &vc) in self.active_columns.iter().zip(v) {
+                    spread[c] = vc;
+                }
+                if self.basis.append(start, spread, 1.0, inherited / s, 0.5, Orthogonality::Known, None).is_some() {
                     rank += 1;
                 }
             }
