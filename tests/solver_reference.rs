@@ -710,3 +710,65 @@ fn tall_levels_match_the_reference() {
     assert!(compared >= 16, "too many knife-edge cases ({compared} compared)");
     assert!(damped >= 10 && clamped >= 8, "damping ({damped}) or limits ({clamped}) rarely acted");
 }
+
+/// A clamping pass resumes at the first level that moves a dof clamped just before it, keeping the
+/// levels above from the previous pass. Random problems whose first level leaves some dofs out
+/// (zero columns) and whose limits are only on those dofs, so that every clamp is taken below the
+/// first level: the step equals the reference loop's to 1e-9 relative.
+#[test]
+fn clamping_passes_resumed_below_the_first_level_match_the_reference() {
+    let mut rng = Rng(1906);
+    let (mut compared, mut resumed) = (0, 0);
+    for case_index in 0..1500 {
+        let n = rng.range(4, 8);
+        let support = rng.range(1, n - 2);
+        let params = DAMPING_LAWS[case_index % DAMPING_LAWS.len()];
+        let top_rows = rng.range(1, support.min(2));
+        let top_scale = 10f64.powf(rng.uniform(-1.0, 0.5));
+        let top =
+            Level {
+                jacobian: DMatrix::from_fn(top_rows, n, |_, c| {
+                    if c < support {
+                        rng.uniform(-top_scale, top_scale)
+                    } else {
+                        0.0
+                    }
+                }),
+                error: DVector::from_fn(top_rows, |_, _| rng.uniform(-0.05, 0.05)),
+            };
+        let mut levels = vec![top];
+        for _ in 0..rng.range(1, 2) {
+            let (rows, scale) = (rng.range(1, 3), 10f64.powf(rng.uniform(-2.0, 0.5)));
+            let (next, _) = random_level(&mut rng, n, rows, scale, None);
+            levels.push(next);
+        }
+        let mut problem = Problem::unlimited(levels);
+        problem.q = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        for j in support..n {
+            problem.lo[j] = problem.q[j] - rng.uniform(0.0, 0.05);
+            problem.hi[j] = problem.q[j] + rng.uniform(0.0, 0.05);
+        }
+        if rng.unit() < 0.5 {
+            problem.posture = Some((0..n).map(|_| rng.uniform(-0.3, 0.3)).collect());
+        }
+        let (expected, passes) = reference_step(&problem, &params);
+        if on_a_knife_edge(&problem, &expected, 1e-9)
+            || (params.damping == Damping::Constant(0.0) && norm(&expected) > 1.0)
+        {
+            continue;
+        }
+        let got = solve(&problem, &params);
+        let scale = norm(&expected).max(1e-3);
+        let difference = distance(&got.dq, &expected);
+        assert!(
+            difference <= 1e-9 * scale,
+            "case {case_index} ({:?}): |dq - reference| = {difference:e} ({passes} reference passes, solver {:?})",
+            params.damping,
+            got.info
+        );
+        compared += 1;
+        resumed += usize::from(got.info.passes > 1);
+    }
+    eprintln!("compared {compared}, {resumed} with a resumed pass");
+    assert!(compared > 1200 && resumed > 300, "compared {compared}, resumed {resumed}");
+}

@@ -78,7 +78,9 @@
 //! direction, the shortcut is never taken. So the step is Baerlocher & Boulic's loop, to rounding.
 //!
 //! The loop only adds clamps, so it ends within `n + 1` passes. Every pass is an exact solve of the
-//! hierarchy with its clamped set.
+//! hierarchy with its clamped set. A pass after a clamp starts at the first level whose Jacobian
+//! moves a dof clamped just then: the levels above it are unchanged by the clamp (their restricted
+//! Jacobians are zero on those dofs), so their solutions and basis are kept from the pass before.
 
 use super::linalg;
 use crate::tasks::TaskStack;
@@ -199,8 +201,8 @@ impl Default for StepParams {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub struct StepInfo {
-    /// Solves of the whole hierarchy: 1 when no limit bound (or a null-space clamp settled the
-    /// first pass's violations), one more per round of clamping.
+    /// Solves of the hierarchy: 1 when no limit bound (or a null-space clamp settled the first
+    /// pass's violations), one more per round of clamping (each from the first level it changes).
     pub passes: usize,
     /// Degrees of freedom clamped on a limit in the final pass.
     pub clamped: usize,
@@ -475,6 +477,8 @@ pub struct PrioritySolver {
     basis: Basis,
     /// Basis rows after each level: `P_i = S - sum_{k < basis_end[i]} q_k q_k^T`.
     basis_end: Vec<usize>,
+    /// The step after each level of the last pass (`levels x n`), where a clamping pass resumes.
+    dq_after_level: Vec<f64>,
     rank: Vec<usize>,
     /// Rows of each level.
     level_rows: Vec<usize>,
@@ -566,6 +570,7 @@ impl PrioritySolver {
         grow(&mut self.posture, n, 0.0);
         self.basis.reserve(n, max_rows);
         grow(&mut self.basis_end, levels, 0);
+        grow(&mut self.dq_after_level, levels * n, 0.0);
         grow(&mut self.rank, levels, 0);
         grow(&mut self.level_rows, levels, 0);
         grow(&mut self.sigma_min, levels, 0.0);
@@ -677,9 +682,10 @@ impl PrioritySolver {
         };
         let mut passes = 0;
         let mut clamped_in_null_space = 0;
+        let mut resume = 0;
         loop {
             passes += 1;
-            self.solve_pass(stack, q, movable, posture_dq, params);
+            self.solve_pass(stack, q, movable, posture_dq, params, resume);
             if !self.dq[..n].iter().all(|v| v.is_finite()) {
                 return self.reject(q, dq_out, q_out);
             }
@@ -701,6 +707,19 @@ impl PrioritySolver {
                 clamped_in_null_space += self.arrival.set.len();
                 break;
             }
+            // The next pass starts at the first level that moves a dof clamped just now: the
+            // levels above it do not change (see `solve_pass`).
+            resume = stack
+                .levels()
+                .iter()
+                .enumerate()
+                .position(|(level, _)| {
+                    stack
+                        .level_jacobian(level)
+                        .chunks_exact(n)
+                        .any(|row| self.arrival.set.iter().any(|&j| row[j] != 0.0))
+                })
+                .unwrap_or(stack.levels().len());
             // Every round clamps at least one more of the n dofs, so this ends within n + 1 passes.
         }
         let clamped_count = self.clamped[..n].iter().filter(|&&c| c).count();
@@ -729,6 +748,15 @@ impl PrioritySolver {
     }
 
     /// One solve of the whole hierarchy with the current clamped set; leaves the step in `self.dq`.
+    ///
+    /// `resume > 0` keeps the previous pass's levels `0..resume` (their basis, step and reports)
+    /// and solves from level `resume` on: the caller guarantees that no level above it has a
+    /// nonzero entry in the columns of the dofs clamped since that pass. Those levels' restricted
+    /// Jacobians are then zero in those columns (by induction, so is their basis), so their
+    /// masked rows, restricted Jacobians, solutions and basis vectors are what a full pass would
+    /// compute, and their step is zero on the newly clamped dofs, which only take their clamped
+    /// motion.
+    #[allow(clippy::too_many_arguments)]
     fn solve_pass(
         &mut self,
         stack: &TaskStack,
@@ -736,19 +764,27 @@ impl PrioritySolver {
         movable: &[bool],
         posture_dq: Option<&[f64]>,
         params: &StepParams,
+        resume: usize,
     ) {
         let n = stack.n();
+        if resume == 0 {
+            self.basis.len = 0;
+            self.gram_offset[0] = 0;
+        } else {
+            self.dq[..n].copy_from_slice(&self.dq_after_level[(resume - 1) * n..resume * n]);
+            self.basis.len = self.basis_end[resume - 1];
+        }
         for j in 0..n {
             let free = movable[j] && !self.clamped[j];
             self.free[j] = free;
             self.free_mask[j] = if free { 1.0 } else { 0.0 };
-            self.dq[j] = if self.clamped[j] { self.clamp_value[j] - q[j] } else { 0.0 };
+            if resume == 0 || self.clamped[j] {
+                self.dq[j] = if self.clamped[j] { self.clamp_value[j] - q[j] } else { 0.0 };
+            }
         }
         self.free_count = self.free[..n].iter().filter(|&&f| f).count();
-        self.basis.len = 0;
-        self.gram_offset[0] = 0;
 
-        for (level, rows) in stack.levels().iter().enumerate() {
+        for (level, rows) in stack.levels().iter().enumerate().skip(resume) {
             let m = rows.row_count;
             self.gram_offset[level + 1] = self.gram_offset[level] + m * m;
             let (rank, sigma_min) = if m == 0 || n == 0 {
@@ -762,6 +798,7 @@ impl PrioritySolver {
             self.level_rows[level] = m;
             self.sigma_min[level] = sigma_min;
             self.basis_end[level] = self.basis.len;
+            self.dq_after_level[level * n..(level + 1) * n].copy_from_slice(&self.dq[..n]);
         }
         self.solved_levels = stack.levels().len();
 
