@@ -340,14 +340,12 @@ impl PriorRuntime {
         // The joints a planted foot may move: the free ones of its leg (see `hold_feet`).
         for (k, foot) in targets.feet.iter().enumerate() {
             self.foot_joints[k].clear();
-            if let Some(ankle) = foot {
-                let free = &self.free;
-                self.foot_joints[k].extend(
-                    skeleton
-                        .chain_to_root(*ankle)
-                        .into_iter()
-                        .filter(|&j| free[j] && !locked.get(j).copied().unwrap_or(false)),
-                );
+            let mut j = *foot;
+            while let Some(joint) = j {
+                if self.free[joint] && !locked.get(joint).copied().unwrap_or(false) {
+                    self.foot_joints[k].push(joint);
+                }
+                j = skeleton.joint(joint).parent;
             }
         }
         if !request.free_joints {
@@ -589,10 +587,13 @@ pub fn free_joints(skeleton: &Skeleton, tasks: &TaskSet, ignore: impl Fn(TaskHan
             _ => false,
         };
         let Some(effector) = t.kind.effector() else { continue };
-        for j in skeleton.chain_to_root(effector) {
-            if j != effector || !point_at_origin {
-                free[j] = false;
+        // Up the chain by parent links: this runs every frame, and `chain_to_root` allocates.
+        let mut j = Some(effector);
+        while let Some(k) = j {
+            if k != effector || !point_at_origin {
+                free[k] = false;
             }
+            j = skeleton.joint(k).parent;
         }
     }
 }

@@ -111,9 +111,9 @@ pub struct Session {
     prior_warned: bool,
     /// Joints out of the solver's scope (helper bones, `lock`).
     locked: Vec<bool>,
-    /// The point goals of the last frame, by constraint: a frame whose goals jumped from them is a
-    /// cut ([`goals_jumped`]).
-    last_goals: Vec<(crate::tasks::TaskHandle, glam::DVec3)>,
+    /// The point goals of the last frame and of this one, by constraint: a frame whose goals jumped
+    /// from the last frame's is a cut ([`goals_jumped`]).
+    goals: [Vec<(crate::tasks::TaskHandle, glam::DVec3)>; 2],
 }
 
 impl Session {
@@ -154,7 +154,7 @@ impl Session {
             prior: None,
             prior_warned: false,
             locked: Vec::new(),
-            last_goals: Vec::new(),
+            goals: [Vec::new(), Vec::new()],
         };
         s.refresh_params();
         s.refresh_filters();
@@ -336,14 +336,16 @@ impl Session {
         self.tasks.advance_ramps(dt);
         let t2 = Instant::now();
         let mut params = self.params.clone();
-        let cut = goals_jumped(&self.tasks, &mut self.last_goals, dt) && self.frames > 0;
-        if cut && matches!(self.options.mode, Mode::Offline { .. }) {
+        // Cuts matter offline only: online the iteration cap (or budget) always holds.
+        let offline = matches!(self.options.mode, Mode::Offline { .. });
+        let cut = offline && goals_jumped(&self.tasks, &mut self.goals, dt) && self.frames > 0;
+        if cut {
             self.messages.push(format!(
                 "frame {}: the sensors jumped (a cut or a new take): solved as a first frame",
                 frame.index
             ));
         }
-        if self.frames == 0 || (cut && matches!(self.options.mode, Mode::Offline { .. })) {
+        if self.frames == 0 || cut {
             params.max_iterations = params.max_iterations.max(self.options.first_frame_iterations);
             params.budget_us = None;
             // A performer facing away from the skeleton's front: the body is turned to the sensors
@@ -505,29 +507,21 @@ const CUT_MIN_M: f64 = 0.25;
 /// the next. Offline, such a frame is solved as a first frame (its iteration cap, and the turn to face
 /// the sensors), so that the lower levels do not spend the frames after a cut catching up; the
 /// frame's message says when it happened.
-fn goals_jumped(tasks: &TaskSet, last: &mut Vec<(crate::tasks::TaskHandle, glam::DVec3)>, dt_s: f64) -> bool {
-    let reach_m = CUT_MIN_M.max(CUT_SPEED_M_S * dt_s);
-    let mut jumped = false;
-    let mut k = 0;
-    for (h, t) in tasks.iter() {
-        let goal_m = match &t.kind {
-            TaskKind::Position { goal_m, .. } | TaskKind::Pose { goal_m, .. } if t.enabled && !t.goal_missing => {
-                *goal_m
-            }
-            _ => continue,
-        };
-        if let Some((_, before_m)) = last.iter().find(|(g, _)| *g == h) {
-            jumped |= (goal_m - *before_m).length() > reach_m;
+fn goals_jumped(tasks: &TaskSet, goals: &mut [Vec<(crate::tasks::TaskHandle, glam::DVec3)>; 2], dt_s: f64) -> bool {
+    let [last, now] = goals;
+    now.clear();
+    now.extend(tasks.iter().filter_map(|(h, t)| match &t.kind {
+        TaskKind::Position { goal_m, .. } | TaskKind::Pose { goal_m, .. } if t.enabled && !t.goal_missing => {
+            Some((h, *goal_m))
         }
-        // This frame's goals replace the last frame's in place; `last` is reused between frames.
-        if k < last.len() {
-            last[k] = (h, goal_m);
-        } else {
-            last.push((h, goal_m));
-        }
-        k += 1;
-    }
-    last.truncate(k);
+        _ => None,
+    }));
+    let jumped = now.iter().any(|(h, goal_m)| {
+        last.iter()
+            .find(|(g, _)| g == h)
+            .is_some_and(|(_, before_m)| (*goal_m - *before_m).length() > CUT_MIN_M.max(CUT_SPEED_M_S * dt_s))
+    });
+    std::mem::swap(last, now);
     jumped
 }
 
