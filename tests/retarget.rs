@@ -24,6 +24,16 @@ fn retargeted_truth(name: &str) -> Option<primo::recordings::MotionClip> {
     Some(primo::recordings::MotionClip { skeleton: humanoid, postures, rate_hz: clip.rate_hz })
 }
 
+/// The sensors of six_point.rhai (`eval::suite::RECIPES`).
+const SIX_POINT: &str = "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle";
+
+/// six_point's feet (level 1) within tolerance on every frame, and within a millimetre.
+fn assert_feet_met(m: &primo::eval::Metrics) {
+    let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
+    assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames: {feet:?}");
+    assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
+}
+
 /// `recipe` from scripts/ on virtual sensors of `truth`.
 fn evaluate(
     truth: &primo::recordings::MotionClip,
@@ -65,15 +75,10 @@ fn corpus_clips_retarget_onto_the_humanoid_within_centimetres() {
 #[test]
 fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
     let Some(truth) = retargeted_truth("cmu_07_03_ccrig.bvh") else { return };
-    let options = primo::eval::EvalOptions {
-        sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle".into(),
-        ..Default::default()
-    };
+    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
     let m = &evaluate(&truth, "six_point.rhai", options);
     eprintln!("six_point on the retargeted clip: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
-    let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
-    assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames");
-    assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
+    assert_feet_met(m);
     assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
 }
 
@@ -107,13 +112,8 @@ fn raised_hands_are_reached_after_the_first_frame_turns_the_body() {
 #[test]
 fn a_stall_at_the_limits_does_not_leave_the_feet_off() {
     let Some(truth) = retargeted_truth("cmu_05_16_ccrig.bvh") else { return };
-    let options = primo::eval::EvalOptions {
-        sensors: "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle".into(),
-        ..Default::default()
-    };
+    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
     let m = &evaluate(&truth, "six_point.rhai", options);
     eprintln!("six_point on the retargeted dance: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
-    let feet = m.levels.iter().find(|l| l.priority == 1).expect("level 1");
-    assert_eq!(feet.within_tolerance, 1.0, "the feet missed their goals on some frames: {feet:?}");
-    assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
+    assert_feet_met(m);
 }

@@ -9,7 +9,7 @@
 //! ([`super::frame_view`]).
 
 use super::joints::Joints;
-use super::suggest::closest;
+use super::suggest::did_you_mean;
 use super::value::{priority, weight, Args, HostResult, Value, MAX_PRIORITY};
 use super::{RecipeCalibration, RecipeSolverOptions};
 use crate::solver::SolverMode;
@@ -88,8 +88,7 @@ impl Declarations {
                         _ => return Err(bad("true or false")),
                     },
                     _ => {
-                        let keys = crate::script::api::PRIOR_KEYS.iter().map(|k| k.0);
-                        let hint = closest(key, keys).map(|s| format!(" (did you mean '{s}'?)")).unwrap_or_default();
+                        let hint = did_you_mean(key, crate::script::api::PRIOR_KEYS.iter().map(|k| k.0));
                         return Err(a.err(format!("unknown prior option '{key}'{hint}")));
                     }
                 }
@@ -130,9 +129,7 @@ impl Declarations {
                     _ => return Err(bad("an integer number of microseconds >= 0")),
                 },
                 _ => {
-                    let hint = closest(key, SOLVER_OPTS.iter().copied())
-                        .map(|s| format!(" (did you mean '{s}'?)"))
-                        .unwrap_or_default();
+                    let hint = did_you_mean(key, SOLVER_OPTS.iter().copied());
                     return Err(a.err(format!("unknown solver option '{key}'{hint}")));
                 }
             }
@@ -192,9 +189,7 @@ impl Declarations {
                     _ => return Err(bad("an integer from 1 to 100")),
                 },
                 _ => {
-                    let hint = closest(key, CALIBRATE_OPTS.iter().copied())
-                        .map(|s| format!(" (did you mean '{s}'?)"))
-                        .unwrap_or_default();
+                    let hint = did_you_mean(key, CALIBRATE_OPTS.iter().copied());
                     return Err(a.err(format!("unknown calibrate option '{key}'{hint}")));
                 }
             }

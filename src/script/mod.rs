@@ -252,9 +252,11 @@ impl Default for RecipeCalibration {
 pub struct Limits {
     /// Rhai operations per callback.
     pub rhai_operations: u64,
-    /// Lua VM instructions per callback, counted by a hook that runs once per
-    /// [`Limits::lua_hook_interval`] of them.
+    /// Lua VM instructions per callback.
     pub lua_instructions: u64,
+    /// Instructions between two runs of the hook that enforces `lua_instructions` and the time
+    /// budget: a hook on every instruction would slow every callback, so a callback may overshoot
+    /// either limit by up to this many instructions.
     pub lua_hook_interval: u32,
     /// Memory of the whole Lua state.
     pub lua_memory_bytes: usize,

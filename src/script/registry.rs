@@ -37,7 +37,7 @@
 
 use super::frame_view::FrameView;
 use super::joints::Joints;
-use super::suggest::closest;
+use super::suggest::did_you_mean;
 use super::value::{Args, HostError, HostResult, Value};
 use crate::tasks::{ComTarget, Recruiting, Task, TaskHandle, TaskKind, TaskSet};
 use glam::{DQuat, DVec3};
@@ -225,9 +225,7 @@ impl Registry {
         match self.by_name.get(name) {
             Some(&id) => Ok(Value::Handle(id)),
             None => {
-                let hint = closest(name, self.by_name.keys().map(String::as_str))
-                    .map(|s| format!(" (did you mean '{s}'?)"))
-                    .unwrap_or_default();
+                let hint = did_you_mean(name, self.by_name.keys().map(String::as_str));
                 Err(a.err(format!("no constraint named '{name}'{hint}")))
             }
         }

@@ -19,6 +19,12 @@ pub fn closest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Opt
     best.filter(|(d, _)| *d <= limit).map(|(_, c)| c)
 }
 
+/// The message tail for an unknown `name`: ` (did you mean 'x'?)` with the [`closest`] candidate, or
+/// nothing when none is close.
+pub fn did_you_mean<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> String {
+    closest(name, candidates).map(|s| format!(" (did you mean '{s}'?)")).unwrap_or_default()
+}
+
 fn edit_distance(a: &str, b: &str) -> usize {
     let a: Vec<char> = a.chars().collect();
     let b: Vec<char> = b.chars().collect();
