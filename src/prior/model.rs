@@ -19,10 +19,9 @@ use std::num::NonZero;
 pub const SEARCH_DIMS: usize = 10;
 
 /// Neighbours blended by default. More neighbours average over more of the database's ways of doing
-/// the same thing with the head and hands, which is what the legs need: leave-one-subject-out on the
-/// corpus (`vr_three_point`, docs/prior.md), going from 8 to 16 took the legs of subjects 02, 05 and
-/// 07 from 23.86 to 23.20 cm and lowered jitter and foot skating on every subject; 32 was better still
-/// (22.71 cm) but doubled the query time, past the 50 µs a frame may spend on it.
+/// the same thing with the head and hands, which is what the legs need, and smooth the jumps between
+/// neighbours; but the query time grows with k, and 16 is the most that kept a query within the
+/// 50 µs a frame may spend on it (the comparison of 8, 16 and 32 is in docs/prior.md, section f).
 pub const DEFAULT_K: usize = 16;
 
 /// Which predictor, with its parameter.

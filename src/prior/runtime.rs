@@ -449,8 +449,9 @@ impl PriorRuntime {
     /// joints that move no sensor. Its Jacobian is then zero on every degree of freedom a higher level
     /// uses, so strict priority gives it its whole step and it cannot disturb the sensors, not even by
     /// second-order effects. A hold that recruited the body root and the spine (every joint up the
-    /// chain) fought the head tracker whenever the head moved away from a planted foot, and levels 1
-    /// and 2 missed their tolerance on 3 to 11 % of the frames (docs/prior.md, "Foot contacts").
+    /// chain) fought the head tracker whenever the head moved away from a planted foot, and the
+    /// trackers' levels then missed their tolerance on some frames (docs/prior.md, "Foot contacts",
+    /// has the figures).
     /// A foot with no free joint (a sensed ankle) is not held: its sensor plants it.
     ///
     /// Each hold ramps in and out over [`CONTACT_RAMP_S`], so a release does not snap the leg to the
