@@ -115,6 +115,7 @@ fn main() -> anyhow::Result<()> {
     let mut raw = vec![vec![0.0; targets.len]; n];
     let mut features_now = vec![0.0; session_layout.dims()];
     let mut heading = DQuat::IDENTITY;
+    let mut query = primo::prior::search::Query::default();
     for f in 0..n {
         forward_kinematics(&sk, &clip.postures[f], &mut fk);
         let mut poses = Vec::new();
@@ -126,7 +127,7 @@ fn main() -> anyhow::Result<()> {
         let earlier: &Vec<_> = if f >= lag { &all_poses[f - lag].0 } else { &all_poses[0].0 };
         let before: Vec<DVec3> = earlier.iter().map(|p| p.position_m).collect();
         session_layout.write(&poses, &before, heading, &mut features_now);
-        model.predict(&features_now, &mut raw[f]);
+        model.predict(&features_now, &mut raw[f], &mut query);
     }
     let cutoff: f64 = std::env::var("SMOOTH_HZ").ok().and_then(|v| v.parse().ok()).unwrap_or(4.0);
     let alpha = if cutoff > 0.0 { 1.0 - (-std::f64::consts::TAU * cutoff / rate).exp() } else { 1.0 };

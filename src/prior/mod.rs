@@ -15,6 +15,7 @@ pub mod features;
 pub mod file;
 pub mod model;
 pub mod runtime;
+pub mod search;
 
 pub use file::{PriorData, PriorError};
 pub use model::ModelKind;

@@ -4,18 +4,18 @@
 //! - **k nearest neighbours** (after Ahuja et al., "CoolMoves", 2021, which works from a few examples
 //!   of each motion): the `k` database frames whose features are nearest, their targets blended with
 //!   weights `1 / (distance + 1 mm)`. The search runs in the [`SEARCH_DIMS`] principal directions of
-//!   the features (a k-d tree is efficient only in few dimensions; those directions keep nearly all
-//!   of the features' variance), through `kiddo`'s immutable k-d tree.
+//!   the features (a search prunes well only in few dimensions; those directions keep nearly all
+//!   of the features' variance), through the exact index of [`super::search`].
 //! - **ridge regression**: targets as an affine function of the features, fitted by regularised
 //!   least squares. Smooth and tiny, but one linear map cannot hold several motions at once.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use super::search::{Index, Query};
 use nalgebra::{DMatrix, SymmetricEigen};
 use std::num::NonZero;
 
-/// Dimensions of the nearest-neighbour search (principal components of the features): a k-d tree
-/// prunes well only in few dimensions, and 10 keeps a query within the 50 µs a frame may spend on it
-/// for a corpus of about 20 000 frames, for a few millimetres of error (figures in `docs/prior.md`).
+/// Dimensions of the nearest-neighbour search (principal components of the features): a search
+/// prunes well only in few dimensions, and 10 keep nearly all of the features' variance (figures in
+/// `docs/prior.md`).
 pub const SEARCH_DIMS: usize = 10;
 
 /// Neighbours blended by default. More neighbours average over more of the database's ways of doing
@@ -49,7 +49,7 @@ impl Default for ModelKind {
 }
 
 enum Fitted {
-    Knn { tree: Box<ImmutableKdTree<f32, SEARCH_DIMS>>, k: NonZero<usize>, targets: Vec<f32> },
+    Knn { index: Index<SEARCH_DIMS>, k: NonZero<usize>, targets: Vec<f32> },
     Ridge { weights: DMatrix<f64> },
 }
 
@@ -112,7 +112,7 @@ impl Model {
                 let points: Vec<[f32; SEARCH_DIMS]> =
                     features.chunks_exact(dims).map(|row| model.project(row)).collect();
                 Fitted::Knn {
-                    tree: Box::new(ImmutableKdTree::new_from_slice(&points)),
+                    index: Index::new(&points),
                     k: NonZero::new(k.clamp(1, frames)).unwrap_or(NonZero::<usize>::MIN),
                     targets,
                 }
@@ -164,18 +164,18 @@ impl Model {
 
     /// The targets predicted for features `x`, into `out` (`len` values). Returns the distance to the
     /// nearest database frame in the search space (metres; 0 for ridge), a measure of how familiar
-    /// the motion is.
-    pub fn predict(&self, x: &[f64], out: &mut [f64]) -> f64 {
+    /// the motion is. `query` is the caller's search state, kept from one frame to the next.
+    pub fn predict(&self, x: &[f64], out: &mut [f64], query: &mut Query) -> f64 {
         out.iter_mut().for_each(|v| *v = 0.0);
         match &self.fitted {
-            Fitted::Knn { tree, k, targets } => {
+            Fitted::Knn { index, k, targets } => {
                 let z = self.project(x);
-                let found = tree.nearest_n::<SquaredEuclidean>(&z, *k);
+                let found = index.nearest(&z, k.get(), query);
                 let mut total = 0.0;
-                for n in &found {
-                    let w = 1.0 / ((n.distance.max(0.0) as f64).sqrt() + 1e-3);
+                for &(d2, item) in found {
+                    let w = 1.0 / ((d2.max(0.0) as f64).sqrt() + 1e-3);
                     total += w;
-                    let row = &targets[n.item as usize * self.len..(n.item as usize + 1) * self.len];
+                    let row = &targets[item as usize * self.len..(item as usize + 1) * self.len];
                     for (o, &v) in out.iter_mut().zip(row) {
                         *o += w * v as f64;
                     }
@@ -183,7 +183,7 @@ impl Model {
                 if total > 0.0 {
                     out.iter_mut().for_each(|v| *v /= total);
                 }
-                found.first().map_or(0.0, |n| (n.distance.max(0.0) as f64).sqrt())
+                found.first().map_or(0.0, |n| (n.0.max(0.0) as f64).sqrt())
             }
             Fitted::Ridge { weights } => {
                 for (e, o) in out.iter_mut().enumerate() {
@@ -218,13 +218,14 @@ mod tests {
         }
         let ridge = Model::fit(ModelKind::Ridge { lambda: 1e-9 }, &features, 2, targets.clone(), 2).expect("fit");
         let mut out = [0.0; 2];
-        ridge.predict(&[0.3, 0.7], &mut out);
+        let mut query = Query::default();
+        ridge.predict(&[0.3, 0.7], &mut out, &mut query);
         assert!((out[0] - (0.6 - 0.7 + 0.5)).abs() < 1e-4 && (out[1] - (0.3 + 2.1)).abs() < 1e-4, "{out:?}");
         let knn1 = Model::fit(ModelKind::Knn { k: 1 }, &features, 2, targets.clone(), 2).expect("fit");
-        let d = knn1.predict(&[0.5, 0.25], &mut out);
+        let d = knn1.predict(&[0.5, 0.25], &mut out, &mut query);
         assert!(d < 1e-6 && (out[0] - 1.25).abs() < 1e-5 && (out[1] - 1.25).abs() < 1e-5, "{out:?} {d}");
         let knn8 = Model::fit(ModelKind::Knn { k: 8 }, &features, 2, targets, 2).expect("fit");
-        knn8.predict(&[0.5125, 0.2625], &mut out);
+        knn8.predict(&[0.5125, 0.2625], &mut out, &mut query);
         assert!((out[0] - (1.025 - 0.2625 + 0.5)).abs() < 0.02, "{out:?}");
     }
 

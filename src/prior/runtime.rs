@@ -21,6 +21,7 @@
 use super::features::{Effector, EffectorPose, FeatureLayout, TargetLayout, VELOCITY_LAG_S};
 use super::file::PriorData;
 use super::model::{Model, ModelKind};
+use super::search::Query;
 use crate::kinematics::{forward_kinematics, wrap_angle, FkBuffer};
 use crate::posture::Posture;
 use crate::skeleton::{Skeleton, UpAxis};
@@ -115,6 +116,8 @@ pub struct PriorRuntime {
     smoothed: Vec<f64>,
     raw: Vec<f64>,
     features: Vec<f64>,
+    /// The nearest-neighbour search's state, warm from the last frame.
+    search: Query,
     last_time_s: Option<f64>,
     heading: DQuat,
     fk: FkBuffer,
@@ -153,6 +156,7 @@ impl PriorRuntime {
             smoothed: Vec::new(),
             raw: Vec::new(),
             features: Vec::new(),
+            search: Query::default(),
             last_time_s: None,
             heading: DQuat::IDENTITY,
             fk: FkBuffer::new(skeleton),
@@ -287,7 +291,7 @@ impl PriorRuntime {
         self.features.resize(fitted.layout.dims(), 0.0);
         fitted.layout.write(&self.poses, &before, heading, &mut self.features);
         self.raw.resize(fitted.targets.len, 0.0);
-        self.nearest_m += fitted.model.predict(&self.features, &mut self.raw);
+        self.nearest_m += fitted.model.predict(&self.features, &mut self.raw, &mut self.search);
 
         // First-order smoothing of the prediction (in the encoded space, where angles are cosines and
         // sines, so it never wraps).
