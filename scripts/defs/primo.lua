@@ -84,7 +84,7 @@
 ---@field priority? integer level of the planted feet; the predicted posture goes one below (default: one below the lowest constraint so far)
 ---@field weight? number weight of the predicted posture's constraints (default 1)
 ---@field model? "knn"|"ridge" k nearest neighbours (default) or ridge regression
----@field k? integer knn: neighbours blended (default 16)
+---@field k? integer knn: neighbours blended (default 64)
 ---@field lambda? number ridge: regularisation relative to the features' variance (default 0.001)
 ---@field smoothing? number cut-off of the prediction's smoothing, Hz (default 4; 0: none)
 ---@field contacts? boolean hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)

@@ -20,9 +20,10 @@ pub const SEARCH_DIMS: usize = 10;
 
 /// Neighbours blended by default. More neighbours average over more of the database's ways of doing
 /// the same thing with the head and hands, which is what the legs need, and smooth the jumps between
-/// neighbours; but the query time grows with k, and 16 is the most that kept a query within the
-/// 50 µs a frame may spend on it (the comparison of 8, 16 and 32 is in docs/prior.md, section f).
-pub const DEFAULT_K: usize = 16;
+/// neighbours (jitter and foot skating fall with k); past 64 the walks, which the database knows
+/// well, start to blur, and the blend's cost grows with k (the comparison of 16 to 128 is in
+/// docs/prior.md, section f).
+pub const DEFAULT_K: usize = 64;
 
 /// Which predictor, with its parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -842,7 +842,10 @@ mod tests {
         let start = Posture::neutral(&s);
         let mut posture = start.clone();
         let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
-        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &PriorRequest::default()).expect("update");
+        // One neighbour, so that the prediction is the database frame itself: this test is about
+        // where the prediction goes, not how the blend of a 300-frame database averages it.
+        let nearest = PriorRequest { model: ModelKind::Knn { k: 1 }, ..PriorRequest::default() };
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &nearest).expect("update");
         for name in ["l_knee", "r_knee", "l_hip"] {
             let i = dof(&s, name, 0);
             assert!((truth.q[i] - start.q[i]).abs() > 0.15, "the frame bends {name}");
@@ -854,7 +857,7 @@ mod tests {
         }
         // Without free joints only the attraction (in the solve) pulls the legs.
         let mut pulled = start.clone();
-        let request = PriorRequest { free_joints: false, ..PriorRequest::default() };
+        let request = PriorRequest { free_joints: false, ..nearest };
         prior.update(&s, &mut tasks, &mut pulled, &locked, 0.5 / 60.0, s.up, &request).expect("update");
         assert_eq!(pulled, start);
         // At weight 0 the prior asks for nothing.

@@ -690,7 +690,7 @@ pub static PRIOR_KEYS: &[(&str, &str, &str)] = &[
     ("priority", "integer", "level of the planted feet; the predicted posture goes one below (default: one below the lowest constraint so far)"),
     ("weight", "number", "weight of the predicted posture's constraints (default 1)"),
     ("model", "\"knn\"|\"ridge\"", "k nearest neighbours (default) or ridge regression"),
-    ("k", "integer", "knn: neighbours blended (default 16)"),
+    ("k", "integer", "knn: neighbours blended (default 64)"),
     ("lambda", "number", "ridge: regularisation relative to the features' variance (default 0.001)"),
     ("smoothing", "number", "cut-off of the prediction's smoothing, Hz (default 4; 0: none)"),
     ("contacts", "boolean", "hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)"),
