@@ -361,6 +361,19 @@ fn recipes_lock_and_unlock_joints() {
     assert_eq!(moved(&locked, elbow), 0.0, "lock(l_elbow) freezes the elbow");
     let unlocked = run(&format!("unlock(\"l_forearm_twist\"); lock(\"l_elbow\"); {reach}"));
     assert_eq!(moved(&unlocked, elbow), 0.0);
+    // A constraint on a fingertip senses the finger it hangs from: that digit is freed without an
+    // unlock (recruiting only the finger joint, so nothing else can reach), unless the recipe locks it.
+    let finger = rig.joint_index("l_index1").unwrap_or(0);
+    let (knuckle, tip) = (at(&rig, &fk, "l_index1"), at(&rig, &fk, "l_hand_tip"));
+    let bent = knuckle + glam::DQuat::from_axis_angle(DVec3::X, 0.5) * (tip - knuckle);
+    let t = format!("vec3({}, {}, {})", bent.x, bent.y, bent.z);
+    let touch = format!("position(\"l_hand_tip\", #{{ priority: 1, goal: {t}, recruit: 1 }});");
+    let sensed = run(&touch);
+    assert!(moved(&sensed, finger) > 0.2, "a sensed finger bends: {}", moved(&sensed, finger));
+    let reached = at(&rig, &positions(&rig, &sensed.q), "l_hand_tip");
+    assert!((reached - bent).length() < 2e-3, "the fingertip reaches its goal: {reached} vs {bent}");
+    assert_eq!(moved(&run(&format!("lock(\"l_index1\"); {touch}")), finger), 0.0, "lock wins");
+    assert_eq!(moved(&free, finger), 0.0, "an unsensed finger stays locked");
     let e = Recipe::load_str("lock(\"l_elbw\");", Language::Rhai, Path::new("bad.rhai"), &rig, &[])
         .map(|_| ())
         .unwrap_err();

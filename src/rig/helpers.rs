@@ -11,7 +11,9 @@
 //!
 //! [`lock_helpers`] marks all of them locked by default: a session freezes them at their neutral
 //! values (leaves them out of the solver's scope), and a recipe can `unlock(joint)` any of them or
-//! `lock(joint)` another.
+//! `lock(joint)` another. A digit that a recipe's constraint hangs from (a marker on a fingertip, a
+//! glove's joints) is sensed, so the session frees it without being asked (see
+//! `Session::apply_locks`).
 //!
 //! The rules, on the joint's own name, lower-cased, and the H-Anim names the alias tables give:
 //! - a name containing `twist`, `share`, `roll`, `breast`, `rib`, `facial`, `jaw`, `eye`, `teeth`,
@@ -70,12 +72,8 @@ pub fn helper_reason(skeleton: &Skeleton, joint: usize) -> Option<String> {
         if let Some(t) = HELPER_TOKENS.iter().find(|t| lower.contains(*t)) {
             return Some(format!("helper bone ('{t}' in its name)"));
         }
-        for end in ["l_wrist", "r_wrist", "l_metatarsophalangeal", "r_metatarsophalangeal"] {
-            if let Some(e) = skeleton.joint_index(end) {
-                if e != joint && skeleton.is_ancestor_or_self(e, joint) {
-                    return Some(format!("digit (below {end})"));
-                }
-            }
+        if let Some(end) = digit_of(skeleton, joint) {
+            return Some(format!("digit (below {end})"));
         }
     }
     let pelvis = skeleton.joint_index("humanoid_root")?;
@@ -89,6 +87,14 @@ pub fn helper_reason(skeleton: &Skeleton, joint: usize) -> Option<String> {
         return Some("duplicate pelvis (under 1 cm from humanoid_root)".into());
     }
     None
+}
+
+/// The wrist or toe joint (H-Anim name) that `joint` lies below, when it is a finger or toe joint;
+/// `skeleton` must carry H-Anim aliases.
+pub fn digit_of(skeleton: &Skeleton, joint: usize) -> Option<&'static str> {
+    ["l_wrist", "r_wrist", "l_metatarsophalangeal", "r_metatarsophalangeal"]
+        .into_iter()
+        .find(|end| skeleton.joint_index(end).is_some_and(|e| e != joint && skeleton.is_ancestor_or_self(e, joint)))
 }
 
 /// Locks every helper joint of `skeleton` (which must carry H-Anim aliases); returns the joints

@@ -256,8 +256,20 @@ impl Session {
 
     /// Locked joints (the skeleton's defaults, then the recipe's `lock`/`unlock`) leave the solver's
     /// scope and are set to their neutral values.
+    /// Fingers and toes are locked by default because nothing senses them; a constraint whose
+    /// effector is one, or lies below one, senses it, so the digits of its chain are freed (before
+    /// the recipe's own `lock`, which wins).
     fn apply_locks(&mut self, overrides: &[(usize, bool)]) {
         let mut locked: Vec<bool> = (0..self.skeleton.joint_count()).map(|j| self.skeleton.is_locked(j)).collect();
+        for (_, task) in self.tasks.iter() {
+            let mut joint = task.kind.effector();
+            while let Some(j) = joint {
+                if locked[j] && crate::rig::helpers::digit_of(&self.skeleton, j).is_some() {
+                    locked[j] = false;
+                }
+                joint = self.skeleton.joint(j).parent;
+            }
+        }
         for &(j, l) in overrides {
             if let Some(slot) = locked.get_mut(j) {
                 *slot = l;
