@@ -303,3 +303,18 @@ fn the_shipped_humanoid_prior_fits_the_humanoid_and_keeps_the_levels() {
         assert!(w.residual_max <= o.residual_max.max(TRACKER_TOLERANCE_M) + 1e-6, "level {level}: {w:?} vs {o:?}");
     }
 }
+
+/// A session fits its prior when it is given one, before its first frame: the fit (forward
+/// kinematics of every database frame) would otherwise be that frame's latency.
+#[test]
+fn a_session_fits_its_prior_before_the_first_frame() {
+    let s = humanoid();
+    let dirs = [project().join("scripts")];
+    let recipe = Recipe::load(&project().join("scripts/vr_three_point.rhai"), &s, &dirs).expect("recipe");
+    let mut session =
+        primo::session::Session::new(s, recipe, primo::session::SessionOptions::default()).expect("session");
+    let data = PriorData::load(&project().join("priors/humanoid.prior")).expect("priors/humanoid.prior");
+    session.set_prior(Arc::new(data)).expect("set_prior");
+    let prior = session.prior().expect("a prior");
+    assert!(prior.is_fitted() && prior.queries == 0, "fitted before any frame");
+}

@@ -100,6 +100,10 @@ struct Fitted {
     model: Model,
 }
 
+/// A sensed effector, with its goal position and orientation this frame (`None` where its sample
+/// is missing).
+type Sensed = (Effector, Option<DVec3>, Option<DQuat>);
+
 /// The prior's state in one session.
 pub struct PriorRuntime {
     data: Arc<PriorData>,
@@ -169,6 +173,12 @@ impl PriorRuntime {
         })
     }
 
+    /// Whether the model is fitted (for the sensed effectors of the last frame, or of the recipe
+    /// when the session was given the prior).
+    pub fn is_fitted(&self) -> bool {
+        self.fitted.is_some()
+    }
+
     pub fn data(&self) -> &PriorData {
         &self.data
     }
@@ -191,6 +201,62 @@ impl PriorRuntime {
         for h in self.feet.iter_mut().filter_map(|f| f.take()) {
             tasks.remove(h);
         }
+    }
+
+    /// Fits the model for the effectors the recipe's constraints sense, unless it already is: a
+    /// session calls this before its first frame, so that the fit (the forward kinematics of every
+    /// database frame, and the index) is not paid inside that frame. A frame whose sensed effectors
+    /// changed (a reload) refits in [`Self::update`].
+    pub fn prepare(
+        &mut self,
+        skeleton: &Skeleton,
+        tasks: &TaskSet,
+        up: UpAxis,
+        request: &PriorRequest,
+    ) -> Result<(), String> {
+        let sensed = self.sensed(tasks, self.contact_level(tasks, request));
+        if sensed.is_empty() {
+            return Ok(());
+        }
+        self.fit_for(&sensed, skeleton, up, request)
+    }
+
+    /// The level of the prior's foot holds: the request's, or the one below every constraint.
+    fn contact_level(&self, tasks: &TaskSet, request: &PriorRequest) -> u32 {
+        request.priority.unwrap_or_else(|| {
+            tasks
+                .iter()
+                .filter(|(h, t)| !self.owns(*h) && !matches!(t.kind, TaskKind::Posture { .. }))
+                .map(|(_, t)| t.priority)
+                .max()
+                .unwrap_or(0)
+                + 1
+        })
+    }
+
+    /// Fits the model for `sensed` unless it is fitted for them on this skeleton with this model.
+    fn fit_for(
+        &mut self,
+        sensed: &[Sensed],
+        skeleton: &Skeleton,
+        up: UpAxis,
+        request: &PriorRequest,
+    ) -> Result<(), String> {
+        let key: Vec<(usize, [u64; 3], bool)> =
+            sensed.iter().map(|s| (s.0.joint, s.0.offset_m.to_array().map(f64::to_bits), s.0.orientation)).collect();
+        let refit = match &self.fitted {
+            Some(f) => f.key != key || self.skeleton_id != skeleton.id() || self.model_kind != request.model,
+            None => true,
+        };
+        if refit {
+            let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
+            self.fitted = Some(fit(&self.data, skeleton, effectors, up, request.model, key)?);
+            self.skeleton_id = skeleton.id();
+            self.model_kind = request.model;
+            self.history.clear();
+            self.last_time_s = None;
+        }
+        Ok(())
     }
 
     /// One frame (see the module documentation). `posture` is the one the previous frame left,
@@ -218,38 +284,14 @@ impl PriorRuntime {
             }
         }
         forward_kinematics(skeleton, posture, &mut self.fk);
-        let contact_level = match request.priority {
-            Some(p) => p,
-            None => {
-                tasks
-                    .iter()
-                    .filter(|(h, t)| !self.owns(*h) && !matches!(t.kind, TaskKind::Posture { .. }))
-                    .map(|(_, t)| t.priority)
-                    .max()
-                    .unwrap_or(0)
-                    + 1
-            }
-        };
+        let contact_level = self.contact_level(tasks, request);
         let pose_level = if request.contacts { contact_level + 1 } else { contact_level };
         let sensed = self.sensed(tasks, contact_level);
         if sensed.is_empty() {
             self.clear(tasks);
             return Ok(());
         }
-        let key: Vec<(usize, [u64; 3], bool)> =
-            sensed.iter().map(|s| (s.0.joint, s.0.offset_m.to_array().map(f64::to_bits), s.0.orientation)).collect();
-        let refit = match &self.fitted {
-            Some(f) => f.key != key || self.skeleton_id != skeleton.id() || self.model_kind != request.model,
-            None => true,
-        };
-        if refit {
-            let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
-            self.fitted = Some(fit(&self.data, skeleton, effectors, up, request.model, key)?);
-            self.skeleton_id = skeleton.id();
-            self.model_kind = request.model;
-            self.history.clear();
-            self.last_time_s = None;
-        }
+        self.fit_for(&sensed, skeleton, up, request)?;
         let Some(fitted) = &self.fitted else { return Ok(()) };
         let t0 = Instant::now();
 
@@ -518,8 +560,8 @@ impl PriorRuntime {
 
     /// The sensed effectors: joints with a position goal (and an orientation goal, when one is set)
     /// at a level above the prior's, in a stable order. Goals are `None` while the sample is missing.
-    fn sensed(&self, tasks: &TaskSet, below: u32) -> Vec<(Effector, Option<DVec3>, Option<DQuat>)> {
-        let mut out: Vec<(Effector, Option<DVec3>, Option<DQuat>)> = Vec::new();
+    fn sensed(&self, tasks: &TaskSet, below: u32) -> Vec<Sensed> {
+        let mut out: Vec<Sensed> = Vec::new();
         let mut orientations: Vec<(usize, Option<DQuat>)> = Vec::new();
         for (h, t) in tasks.iter() {
             if t.priority >= below || self.owns(h) || !t.enabled {

@@ -175,8 +175,13 @@ impl Session {
     /// Makes a pose prior available to the recipe's `prior(...)` call; refused when the prior was
     /// built for another skeleton.
     pub fn set_prior(&mut self, data: std::sync::Arc<crate::prior::PriorData>) -> anyhow::Result<()> {
-        let runtime =
+        let mut runtime =
             crate::prior::PriorRuntime::new(data, &self.skeleton).map_err(|e| anyhow::anyhow!("--prior: {e}"))?;
+        // Fitted now rather than on the first frame, whose latency it would otherwise be. A fit that
+        // fails here is tried again, and reported, by each frame's update, as after a reload.
+        if let Some(request) = self.recipe.current().solver_options().prior.as_ref() {
+            let _ = runtime.prepare(&self.skeleton, &self.tasks, self.options.up, request);
+        }
         self.prior = Some(runtime);
         Ok(())
     }
