@@ -18,7 +18,8 @@
 //!
 //! The answer does not depend on the warm start or the order of the scan: a block or box is
 //! skipped only when its bound, computed with the same rounding as the distances, is no nearer
-//! than the k-th neighbour found. Ties at the k-th distance keep the point found first.
+//! than the k-th neighbour found. Only among points at exactly the k-th distance does the order
+//! decide: the one found first is kept.
 //!
 //! ```
 //! use primo::prior::search::{Index, Query};
