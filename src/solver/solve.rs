@@ -584,7 +584,10 @@ impl Solver {
         self.level_error.iter().zip(&self.level_tolerance).position(|(e, t)| e > t)
     }
 
-    /// True when some level's error decreased by more than `ratio` since the previous iteration.
+    /// True when some level that was outside its tolerance decreased its error by more than `ratio`
+    /// since the previous iteration. A level already within its tolerance is met: its error still
+    /// shrinking is no reason to go on, and counting it kept frames whose only unmet level was out of
+    /// reach (a pose prior's body root) iterating to the cap.
     fn progress(&self, ratio: f64) -> bool {
         if self.previous_level_error.len() != self.level_error.len() {
             return true;
@@ -592,7 +595,8 @@ impl Solver {
         self.previous_level_error
             .iter()
             .zip(&self.level_error)
-            .any(|(before, now)| before - now > ratio * before + 1e-15)
+            .zip(&self.level_tolerance)
+            .any(|((before, now), tolerance)| before > tolerance && before - now > ratio * before + 1e-15)
     }
 
     /// Runs FK (unless it is current) and fills the error of each level; with `jacobians`, also writes
@@ -752,5 +756,27 @@ impl Solver {
                 }),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Solver;
+
+    /// Progress is judged on the levels outside their tolerance only: a met level creeping closer
+    /// does not keep a frame going whose unmet level stands still, and an unmet level that improves
+    /// does.
+    #[test]
+    fn only_unmet_levels_make_progress() {
+        let mut solver = Solver::new();
+        solver.level_tolerance = vec![0.001, 0.02];
+        solver.previous_level_error = vec![0.0005, 0.5];
+        solver.level_error = vec![0.0004, 0.5];
+        assert!(!solver.progress(1e-4), "level 1 is met; level 2 stood still");
+        solver.level_error = vec![0.0005, 0.49];
+        assert!(solver.progress(1e-4), "level 2 improved by 2 %");
+        solver.previous_level_error = vec![0.003, 0.5];
+        solver.level_error = vec![0.0009, 0.5];
+        assert!(solver.progress(1e-4), "level 1 came within its tolerance");
     }
 }
