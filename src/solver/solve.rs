@@ -201,7 +201,10 @@ pub struct Solver {
     posture_dq: Vec<f64>,
     level_error: Vec<f64>,
     level_tolerance: Vec<f64>,
+    /// Whether every active task of each level is within its own tolerance.
+    level_met: Vec<bool>,
     previous_level_error: Vec<f64>,
+    previous_level_met: Vec<bool>,
     q_previous: Vec<f64>,
     scratch: TaskScratch,
     /// True while `fk` holds the forward kinematics of the posture being solved (set by
@@ -349,6 +352,7 @@ impl Solver {
         let mut status = SolveStatus::Capped;
         let mut iterations = 0;
         self.previous_level_error.clear();
+        self.previous_level_met.clear();
         report.clamped_dofs.clear();
         report.clamp_passes = 0;
         let has_work = tasks.iter().any(|(_, t)| t.is_active());
@@ -449,6 +453,8 @@ impl Solver {
                 }
                 self.previous_level_error.clear();
                 self.previous_level_error.extend_from_slice(&self.level_error);
+                self.previous_level_met.clear();
+                self.previous_level_met.extend_from_slice(&self.level_met);
                 self.q_previous.copy_from_slice(&posture.q);
                 have_previous = true;
             }
@@ -584,10 +590,10 @@ impl Solver {
         self.level_error.iter().zip(&self.level_tolerance).position(|(e, t)| e > t)
     }
 
-    /// True when some level that was outside its tolerance decreased its error by more than `ratio`
-    /// since the previous iteration. A level already within its tolerance is met: its error still
-    /// shrinking is no reason to go on, and counting it kept frames whose only unmet level was out of
-    /// reach (a pose prior's body root) iterating to the cap.
+    /// True when some level that was not met (a task outside its own tolerance) decreased its error
+    /// by more than `ratio` since the previous iteration. A met level's error still shrinking is no
+    /// reason to go on, and counting it kept frames whose only unmet level was out of reach (a pose
+    /// prior's body root) iterating to the cap.
     fn progress(&self, ratio: f64) -> bool {
         if self.previous_level_error.len() != self.level_error.len() {
             return true;
@@ -595,8 +601,8 @@ impl Solver {
         self.previous_level_error
             .iter()
             .zip(&self.level_error)
-            .zip(&self.level_tolerance)
-            .any(|((before, now), tolerance)| before > tolerance && before - now > ratio * before + 1e-15)
+            .zip(&self.previous_level_met)
+            .any(|((before, now), met)| !met && before - now > ratio * before + 1e-15)
     }
 
     /// Runs FK (unless it is current) and fills the error of each level; with `jacobians`, also writes
@@ -624,6 +630,7 @@ impl Solver {
         }
         self.level_error.clear();
         self.level_tolerance.clear();
+        self.level_met.clear();
         let mut all_met = true;
         let mut current_level = None;
         for entry in &self.order {
@@ -667,6 +674,7 @@ impl Solver {
                 }
                 self.level_error.push(0.0);
                 self.level_tolerance.push(0.0);
+                self.level_met.push(true);
                 current_level = Some(level);
             }
             let residual = if jacobians {
@@ -689,6 +697,9 @@ impl Solver {
             }
             if residual > task.tolerance {
                 all_met = false;
+                if let Some(met) = self.level_met.last_mut() {
+                    *met = false;
+                }
             }
         }
         all_met
@@ -763,20 +774,21 @@ impl Solver {
 mod tests {
     use super::Solver;
 
-    /// Progress is judged on the levels outside their tolerance only: a met level creeping closer
-    /// does not keep a frame going whose unmet level stands still, and an unmet level that improves
-    /// does.
+    /// Progress is judged on the levels that were not met only (some task outside its own
+    /// tolerance): a met level creeping closer does not keep a frame going whose unmet level stands
+    /// still, and an unmet level that improves does.
     #[test]
     fn only_unmet_levels_make_progress() {
         let mut solver = Solver::new();
-        solver.level_tolerance = vec![0.001, 0.02];
+        solver.previous_level_met = vec![true, false];
         solver.previous_level_error = vec![0.0005, 0.5];
         solver.level_error = vec![0.0004, 0.5];
         assert!(!solver.progress(1e-4), "level 1 is met; level 2 stood still");
         solver.level_error = vec![0.0005, 0.49];
         assert!(solver.progress(1e-4), "level 2 improved by 2 %");
+        solver.previous_level_met = vec![false, false];
         solver.previous_level_error = vec![0.003, 0.5];
         solver.level_error = vec![0.0009, 0.5];
-        assert!(solver.progress(1e-4), "level 1 came within its tolerance");
+        assert!(solver.progress(1e-4), "level 1 came closer to its tolerance");
     }
 }
