@@ -3,7 +3,7 @@
 //! database shaped like the corpus (20 000 frames of a smooth random walk in 10 dimensions, the
 //! variance falling with the dimension as principal components' does), k = 16. Queries follow a
 //! walk of their own, as a session's do frame after frame: `near` stays beside the database,
-//! `far` keeps a distance from it (motion unlike the corpus, where a k-d tree visits most leaves).
+//! `far` is shifted away from it along the first direction (motion unlike the corpus).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use primo::prior::search::{Index, Query};

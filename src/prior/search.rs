@@ -8,9 +8,9 @@
 //!
 //! - **The database is motion**, stored frame after frame, so eight consecutive frames lie close
 //!   together in feature space. The points are kept in that order in blocks of [`LANES`], each
-//!   block dimension by dimension, so one block's distances come out of a few vector
-//!   instructions. Above the blocks sit two levels of axis-aligned bounding boxes (eight blocks
-//!   under a box, eight boxes under a group), also stored eight at a time, and a box whose nearest
+//!   block dimension by dimension, so that one block's eight distances are computed side by side
+//!   in vector registers. Above the blocks sit two levels of axis-aligned bounding boxes (eight
+//!   blocks under a box, eight boxes under a group), stored the same way, and a box whose nearest
 //!   point is farther than the current k-th neighbour is skipped whole.
 //! - **Consecutive queries are close** (a session queries once per frame), so a query starts from
 //!   the blocks that held the previous query's neighbours: that gives a tight bound before the
