@@ -242,13 +242,19 @@ impl PriorRuntime {
         up: UpAxis,
         request: &PriorRequest,
     ) -> Result<(), String> {
-        let key: Vec<(usize, [u64; 3], bool)> =
-            sensed.iter().map(|s| (s.0.joint, s.0.offset_m.to_array().map(f64::to_bits), s.0.orientation)).collect();
+        // Compared in place: this runs on every frame, and the key is built only for a refit.
+        let key_of = |s: &Sensed| (s.0.joint, s.0.offset_m.to_array().map(f64::to_bits), s.0.orientation);
         let refit = match &self.fitted {
-            Some(f) => f.key != key || self.skeleton_id != skeleton.id() || self.model_kind != request.model,
+            Some(f) => {
+                f.key.len() != sensed.len()
+                    || f.key.iter().zip(sensed).any(|(k, s)| *k != key_of(s))
+                    || self.skeleton_id != skeleton.id()
+                    || self.model_kind != request.model
+            }
             None => true,
         };
         if refit {
+            let key = sensed.iter().map(key_of).collect();
             let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
             self.fitted = Some(fit(&self.data, skeleton, effectors, up, request.model, key)?);
             self.skeleton_id = skeleton.id();
