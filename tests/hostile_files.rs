@@ -181,12 +181,33 @@ fn asf_bare_bones(bones: usize) -> String {
 
 /// Writes `bytes` to a fresh temporary file named `name` (the reads below go through the file, so
 /// that the measured peak includes reading it).
-fn temp_file(name: &str, bytes: &[u8]) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("primo-hostile-{}", std::process::id()));
+/// A crafted file in a directory of its own, removed when the test is done with it: tests run
+/// in parallel threads of one process, and one test's cleanup must not take another's file.
+struct TempFile(std::path::PathBuf);
+
+impl std::ops::Deref for TempFile {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        if let Some(dir) = self.0.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+fn temp_file(name: &str, bytes: &[u8]) -> TempFile {
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("primo-hostile-{}-{n}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let path = dir.join(name);
     std::fs::write(&path, bytes).expect("temp file");
-    path
+    TempFile(path)
 }
 
 fn humanoid() -> primo::Skeleton {
@@ -403,7 +424,7 @@ fn implausible_coordinates_are_missing_with_a_warning() {
 /// A header and no frames, or no sensors, is an error naming the file.
 #[test]
 fn empty_recordings_are_errors_naming_the_file() {
-    let dir = std::env::temp_dir().join(format!("primo-hostile-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("primo-hostile-empty-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let empty_trc = dir.join("empty.trc");
     let text = "PathFileType\t4\t(X/Y/Z)\tempty.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n\
