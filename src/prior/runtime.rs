@@ -379,7 +379,12 @@ impl PriorRuntime {
             // 9 rad/s at 60 Hz, faster than a limb moves. An angle aims the shorter way round.
             let change =
                 if angle { wrap_angle(y[slot + 1].atan2(y[slot]) - posture.q[i]) } else { y[slot] - posture.q[i] };
-            self.reference[i] = posture.q[i] + change.clamp(-MAX_PULL_PER_FRAME, MAX_PULL_PER_FRAME);
+            // And within the joint's limits: the database holds postures of other performers and
+            // rigs, and an attraction towards a value past a limit pushes the joint against it on
+            // every iteration, where the clamping loop holds it and the rest of the chain takes up
+            // what the attraction still asks for.
+            let (lo, hi) = skeleton.dof(i).limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+            self.reference[i] = (posture.q[i] + change.clamp(-MAX_PULL_PER_FRAME, MAX_PULL_PER_FRAME)).clamp(lo, hi);
         }
         // Degrees of freedom that no other constraint depends on (the legs under head and hand
         // trackers) take the prediction at once, in the posture the solve starts from; see
