@@ -254,11 +254,9 @@ fn six_point_with_5_mm_noise_filtered() {
     let recipe = root().join("scripts/six_point.rhai");
     let sensors = "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle";
     // 1200 frames, the window of the figures in docs/filters.md. The first frames hold the clip's
-    // jump out of its T-pose, which a zero-phase low-pass smears over several frames. Since the
-    // lumbar joint of the CMU rig is free (it was locked as a duplicate pelvis), the noise-free run
-    // is 2.39 cm (was 2.77) and the filtered one 2.67 (was 2.95): 11.7 % above, past the issue's
-    // 10 %. The bound is 12 %, the measured figure with a little slack: a documented miss, and
-    // still far below what a missing or wrong filter gives (unfiltered: 4.38 cm).
+    // jump out of its T-pose, which a zero-phase low-pass smears over several frames. Measured:
+    // noise-free 2.40 cm, filtered 2.53 cm (5.4 % above; seeds 2 and 3: 8.3 and 6.3 %), unfiltered
+    // 2.97 cm.
     let options = primo::eval::EvalOptions { sensors: sensors.into(), frames: Some(1200), ..Default::default() };
     let clean = primo::eval::evaluate(&clip, &recipe, &[root().join("scripts")], &options).expect("noise-free run");
     let noisy_options = primo::eval::EvalOptions {
@@ -286,7 +284,7 @@ fn six_point_with_5_mm_noise_filtered() {
     assert_eq!(unfiltered.solver, "unfiltered");
     assert!(f.jitter_solved <= 3.0 * f.jitter_truth, "jitter {:.0} vs truth {:.0}", f.jitter_solved, f.jitter_truth);
     assert!(
-        f.mpjpe_cm <= 1.12 * clean.prioritized.mpjpe_cm,
+        f.mpjpe_cm <= 1.10 * clean.prioritized.mpjpe_cm,
         "MPJPE {:.2} vs {:.2}",
         f.mpjpe_cm,
         clean.prioritized.mpjpe_cm

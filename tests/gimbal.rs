@@ -133,13 +133,12 @@ fn check_turns(label: &str, clip: &MotionClip, middle_axis_world: DVec3, frames:
             let rotated = mpjpe_cm(&t, recipe, frames);
             let degrees = sign * 90.0;
             eprintln!("{label} {recipe}: MPJPE {plain:.3} cm; first frame at {degrees:+} deg: {rotated:.3} cm");
-            // The issue asks for 1 mm. Since sessions on imported skeletons start from the derived
-            // neutral pose (upright, heading zero) and respect mapped limits, the clip turned to +90
-            // degrees on cmu_01_01 measures 2.952 against 2.839 cm (1.1 mm): its first frame starts
-            // a quarter turn away and settles in a slightly different posture. Open in issue 16;
-            // 2 mm keeps it from growing, and a root locked in the singularity is off by centimetres.
+            // The issue asks for 1 mm. The first frame turns the body to the sensors whatever the
+            // heading (`solver::align::face_goals`), so the turned take starts from the same
+            // posture relative to its sensors as the unturned one; a root locked in the
+            // singularity is off by centimetres.
             assert!(
-                (rotated - plain).abs() <= 0.2,
+                (rotated - plain).abs() <= 0.1,
                 "{label} {recipe} {degrees:+}: MPJPE {rotated:.3} cm against {plain:.3} cm"
             );
         }

@@ -113,7 +113,8 @@ fn a_rig_with_bones_along_y_is_posed_standing() {
 }
 
 /// The knee of the synthetic rig: its mapped flexion range bends the shank backwards (never
-/// forwards) and stops at the straight leg.
+/// forwards) and stops at the straight leg; its two other channels, which the humanoid's hinge does
+/// not have, cannot fold the knee sideways.
 #[test]
 fn mapped_knee_limits_bend_the_shank_backwards_only() {
     let mut rig = dcc_rig();
@@ -121,12 +122,14 @@ fn mapped_knee_limits_bend_the_shank_backwards_only() {
     let forward = DVec3::X.cross(DVec3::Y);
     for side in ["l", "r"] {
         let knee = rig.joint_index(&format!("{side}_knee")).unwrap_or(0);
-        let mapped: Vec<usize> = rig
-            .dof_range(knee)
-            .filter(|&i| rig.dof(i).limit_source == LimitSource::Humanoid && rig.dof(i).limits.is_some())
-            .collect();
-        assert_eq!(mapped.len(), 1, "one flexion axis on the {side} knee");
-        let i = mapped[0];
+        let width = |i: usize| rig.dof(i).limits.map_or(f64::INFINITY, |(lo, hi)| hi - lo).to_degrees();
+        let flexion: Vec<usize> = rig.dof_range(knee).filter(|&i| width(i) > 100.0).collect();
+        assert_eq!(flexion.len(), 1, "one flexion axis on the {side} knee");
+        for i in rig.dof_range(knee).filter(|i| !flexion.contains(i)) {
+            assert_eq!(rig.dof(i).limit_source, LimitSource::Humanoid);
+            assert!(width(i) <= 90.0 + 1e-9, "{side} knee dof {i}: {} deg of play", width(i));
+        }
+        let i = flexion[0];
         let (lo, hi) = rig.dof(i).limits.unwrap_or_default();
         let n = rig.dof(i).neutral;
         // one end of the range is the straight leg, the other 140 degrees of flexion away
@@ -140,6 +143,31 @@ fn mapped_knee_limits_bend_the_shank_backwards_only() {
         let ankle = format!("{side}_ankle");
         let moved = at(&rig, &bent, &ankle) - at(&rig, &straight, &ankle);
         assert!(moved.dot(forward) < -0.1, "{side} knee flexion must move the ankle backwards: {moved}");
+    }
+}
+
+/// A clavicle runs across the body: its turn about the up axis is protraction, which has a range,
+/// not a limb's free axial rotation, and its third channel (a spin about the bone, which the
+/// humanoid's two-dof joint does not have) is limited too. Left free, a hand's goal spun the
+/// clavicle and the whole arm with it (six_point on CMU 01_01 on the game rig: the clavicle 155
+/// degrees from the truth).
+#[test]
+fn every_channel_of_a_clavicle_is_limited() {
+    let mut rig = dcc_rig();
+    let summary = neutral::apply_import_policy(&mut rig, &[]);
+    for side in ["l", "r"] {
+        let clavicle = rig.joint_index(&format!("{side}_sternoclavicular")).expect("clavicle");
+        for i in rig.dof_range(clavicle) {
+            let (lo, hi) =
+                rig.dof(i).limits.unwrap_or_else(|| panic!("{side} clavicle dof {i} unlimited: {:?}", summary.limits));
+            let n = rig.dof(i).neutral;
+            assert!(lo <= n && n <= hi, "{side} clavicle dof {i}: neutral {n} outside [{lo}, {hi}]");
+            assert!(
+                (hi - lo).to_degrees() <= 90.0 + 1e-9,
+                "{side} clavicle dof {i}: {:.0} deg",
+                (hi - lo).to_degrees()
+            );
+        }
     }
 }
 

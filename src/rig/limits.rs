@@ -20,11 +20,18 @@
 //!   this way bends its shank backwards for the humanoid's flexion values and cannot hyperextend past
 //!   the neutral (straight) leg;
 //! - an axis that matches none (an oblique channel, or one the humanoid's joint does not have, such
-//!   as a knee's second and third channels) is left unlimited, and the note says so;
-//! - so is the axial rotation of a limb joint (forearm pronation, hip and shoulder rotation about the
-//!   bone): where its zero lies is a matter of rig convention (the CMU skeleton's forearms turn past
-//!   the humanoid's 80 degrees of pronation in ordinary motion, and game rigs carry part of it in
-//!   twist bones), so a range placed around the neutral value would cut real motion.
+//!   as a knee's second and third channels) gets a wide range around its neutral value (plus or
+//!   minus 45 degrees): the humanoid's joint does not turn that way, and left free such a channel
+//!   folds a knee sideways; the range is wide because a rig's flexion axis may be oblique to its
+//!   channels. Elbows are the exception: a rig may spread one flexion axis over all three of its
+//!   channels (the CMU skeleton's forearms bend up to 157 degrees in their third), so their
+//!   channels that match nothing stay unlimited;
+//! - the axial rotation of a limb joint (forearm pronation, hip and shoulder rotation about the
+//!   bone) is left unlimited: where its zero lies is a matter of rig convention (the CMU skeleton's
+//!   forearms turn past the humanoid's 80 degrees of pronation in ordinary motion, and game rigs
+//!   carry part of it in twist bones), so a range placed around the neutral value would cut real
+//!   motion. A clavicle is not a limb in this sense: it runs across the body, and its turn about
+//!   the up axis is protraction, which has a range.
 //!
 //! Mapped joints: the hips, knees, clavicles (`l_sternoclavicular`), shoulders, elbows, the spine
 //! (`vl5`, `vt10`), the neck (`vc7`) and the head (`skullbase`). Joints that already have limits (an ASF file's) are left alone.
@@ -78,6 +85,16 @@ pub fn map_humanoid_limits(skeleton: &mut Skeleton) -> Vec<String> {
     map_limits_from(&humanoid, skeleton)
 }
 
+/// Neutral plus or minus this, for a rotation of a mapped joint about an axis that none of the
+/// humanoid joint's degrees of freedom matches (a knee's abduction and spin, a clavicle's third
+/// channel): the humanoid's joint does not turn that way, and an unlimited channel there lets the
+/// solver fold a knee sideways or spin a clavicle, the arm with it, whenever that meets a goal
+/// sooner. The range is wide because a rig's flexion axis may be oblique to its channels: the CMU
+/// skeleton's knees bend about an axis some 15 to 20 degrees off their first channel, which puts
+/// up to 20 degrees into the other two at 90 degrees of flexion (and sin 20 x 140 = 48 at full
+/// flexion); a narrower range there stops the knee bending and the solve goes astray.
+const UNMATCHED_RANGE_DEG: f64 = 45.0;
+
 /// Maps the ranges of `reference` (in its zero pose) onto `skeleton` (in its neutral pose).
 pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<String> {
     let mut notes = Vec::new();
@@ -104,7 +121,9 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
         let mut taken = vec![false; reference.joint(h).dofs.len()];
         // The humanoid's limbs hang along its up axis: a limb joint's rotation about it is the axial
         // rotation (pronation, hip and shoulder rotation).
-        let limb = !SPINE.contains(name);
+        // A clavicle runs across the body, not along the up axis: its turn about that axis is
+        // protraction, which has a range, not a limb's axial rotation.
+        let limb = !SPINE.contains(name) && !name.ends_with("_sternoclavicular");
         let axial = |world_axis: DVec3| world_axis.dot(ref_axes.2).abs() >= SAME_AXIS_COS;
         for i in skeleton.dof_range(j) {
             if skeleton.dof(i).kind != DofKind::Rotation {
@@ -146,7 +165,24 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
                         ));
                     }
                 }
-                _ => parts.push(format!("dof {channel}: ambiguous axis, unlimited")),
+                // An elbow's flexion may lie oblique to every channel (the CMU skeleton's forearm
+                // channels are one flexion axis spread over all three Euler angles, up to 157
+                // degrees in the third): a range on the unmatched channels would stop the elbow.
+                _ if name.ends_with("_elbow") => {
+                    parts.push(format!("dof {channel}: no axis of the humanoid's elbow within 25 deg, unlimited"))
+                }
+                _ => {
+                    let n = skeleton.dof(i).neutral;
+                    let w = UNMATCHED_RANGE_DEG.to_radians();
+                    if skeleton.set_dof_limits(i, Some((n - w, n + w)), LimitSource::Humanoid).is_ok() {
+                        parts.push(format!(
+                            "dof {channel}: no axis of the humanoid's joint within 25 deg, neutral +- \
+                             {UNMATCHED_RANGE_DEG:.0} ({:.0}..{:.0} deg)",
+                            (n - w).to_degrees(),
+                            (n + w).to_degrees()
+                        ));
+                    }
+                }
             }
         }
         notes.push(format!("{name} ({joint_name}): {}", parts.join("; ")));

@@ -37,19 +37,25 @@ pub struct Placement {
     pub moved_m: f64,
 }
 
-/// Turns below this are left to the solve (its first iterations do them without trouble); larger
-/// ones are where a solve from a posture facing away from the sensors can settle in a twisted body.
-pub const FACE_MIN_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
+/// With joints held where the skeleton starts, turns below this are left to the solve (see
+/// [`face_goals`]); larger ones are where a solve from a posture facing away from the sensors can
+/// settle in a twisted body.
+pub const HOLDING_MIN_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 
 /// Turns the whole body about the world's up axis, and moves it, so that the effector points of the
 /// active point goals (position, pose, a held fixed position) are as near their goals as a rigid
 /// turn and shift can bring them: a least-squares fit of the heading on the floor (the 2-D
-/// Procrustes rotation about `up`) and of the shift in 3-D. Applied only when the turn is larger than
-/// [`FACE_MIN_YAW_RAD`]: a session starting from a skeleton that faces one way while the performer
-/// faces another (the default humanoid faces +Y, a clip may walk along -Y) would otherwise need the
-/// iterative solve to turn the body half round, and it can end in a local minimum instead (legs
-/// crossed, the trunk twisted) that later frames inherit. Needs two goals or more spread on the
-/// floor; returns what it did.
+/// Procrustes rotation about `up`) and of the shift in 3-D. A session starting from a skeleton that
+/// faces one way while the performer faces another (the default humanoid faces +Y, a clip may walk
+/// along -Y) would otherwise need the iterative solve to turn the body half round, and it can end in
+/// a local minimum instead (legs crossed, the trunk twisted) that later frames inherit. It is
+/// applied whatever the turn, small ones included: the first solve then starts from the same
+/// posture relative to the sensors whatever the performer's heading, and since the solve itself
+/// does not depend on the heading, a take turned about the up axis reconstructs as the unturned
+/// one does (with a threshold of 45 degrees, CMU 01_01 started at its own heading and turned by 90
+/// degrees settled in postures 3 mm of MPJPE apart). The exception is a recipe that holds joints
+/// where the skeleton starts (`fix_position` with no goal), which is turned only beyond
+/// [`HOLDING_MIN_YAW_RAD`]. Needs two goals or more spread on the floor; returns what it did.
 pub fn face_goals(skeleton: &Skeleton, tasks: &TaskSet, posture: &mut Posture, world_up: UpAxis) -> Option<Placement> {
     let mut fk = FkBuffer::new(skeleton);
     forward_kinematics(skeleton, posture, &mut fk);
@@ -91,7 +97,12 @@ pub fn face_goals(skeleton: &Skeleton, tasks: &TaskSet, posture: &mut Posture, w
         return None;
     }
     let yaw_rad = sin_sum.atan2(cos_sum);
-    if yaw_rad.abs() < FACE_MIN_YAW_RAD {
+    // A recipe that holds joints where the skeleton starts (a fixed position with no goal yet: feet
+    // glued where they stand) says that the starting placement is the performer's: moving the body
+    // would move the held joints with it. It is only turned when it faces away.
+    let holds_start =
+        tasks.iter().any(|(_, t)| t.is_active() && matches!(t.kind, TaskKind::FixPosition { held_m: None, .. }));
+    if holds_start && yaw_rad.abs() < HOLDING_MIN_YAW_RAD {
         return None;
     }
     let turn = glam::DQuat::from_axis_angle(up, yaw_rad);
