@@ -840,6 +840,45 @@ mod tests {
         assert!(free.iter().all(|f| !f));
     }
 
+    /// The attraction aims inside the joint limits even where the database does not: a performer's
+    /// posture past this skeleton's range (another rig, another body) must not have the attraction
+    /// push a joint against its limit on every iteration.
+    #[test]
+    fn the_attraction_aims_inside_the_limits() {
+        let s = default_humanoid().expect("humanoid");
+        let clip = motion(&s, 300);
+        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
+        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        // The same skeleton with a shoulder that hardly moves, where the clip swings it by 0.8 rad.
+        let mut narrow = s.clone();
+        let shoulder = dof(&s, "l_shoulder", 0);
+        let n = narrow.dof(shoulder).neutral;
+        narrow
+            .set_dof_limits(shoulder, Some((n - 0.05, n + 0.05)), crate::skeleton::LimitSource::Given)
+            .expect("limits");
+        let mut prior = PriorRuntime::new(data, &narrow).expect("runtime");
+        let frame = (0..clip.len()).max_by(|&a, &b| clip[a].q[shoulder].total_cmp(&clip[b].q[shoulder])).unwrap_or(0);
+        assert!(clip[frame].q[shoulder] - n > 0.5, "the clip swings the shoulder past the narrow range");
+        let mut tasks = trackers(&narrow, &clip[frame]);
+        let mut posture = clip[frame].clone();
+        posture.clamp_to_limits(&narrow);
+        let locked = vec![false; narrow.joint_count()];
+        let request = PriorRequest { model: ModelKind::Knn { k: 1 }, ..PriorRequest::default() };
+        prior.update(&narrow, &mut tasks, &mut posture, &locked, 0.0, narrow.up, &request).expect("update");
+        let h = tasks.find("prior:posture").expect("the prior's attraction");
+        let Some(TaskKind::Posture { reference, .. }) = tasks.get(h).map(|t| &t.kind) else { panic!("a posture task") };
+        for (i, &r) in reference.iter().enumerate() {
+            if let Some((lo, hi)) = narrow.dof(i).limits {
+                assert!(lo - 1e-12 <= r && r <= hi + 1e-12, "dof {i}: {r} outside [{lo}, {hi}]");
+            }
+        }
+        assert!(
+            (reference[shoulder] - (n + 0.05)).abs() < 1e-9,
+            "the shoulder aims at its limit: {}",
+            reference[shoulder]
+        );
+    }
+
     /// A foot the prior finds planted is held by the free joints of its own leg only: nothing a
     /// tracker hangs from is recruited, so the hold cannot move a tracker's level.
     #[test]
