@@ -790,6 +790,12 @@ mod tests {
             .collect()
     }
 
+    /// A prior of one 60 Hz clip.
+    fn prior_of(s: &Skeleton, clip: &[Posture]) -> Arc<PriorData> {
+        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
+        Arc::new(PriorData::from_clips(s, vec![(info, clip.to_vec())], "test"))
+    }
+
     /// Head and hands at their place in `truth`, as the VR recipe sets them.
     fn trackers(s: &Skeleton, truth: &Posture) -> TaskSet {
         let mut fk = FkBuffer::new(s);
@@ -847,8 +853,7 @@ mod tests {
     fn the_attraction_aims_inside_the_limits() {
         let s = default_humanoid().expect("humanoid");
         let clip = motion(&s, 300);
-        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
-        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        let data = prior_of(&s, &clip);
         // The same skeleton with a shoulder that hardly moves, where the clip swings it by 0.8 rad.
         let mut narrow = s.clone();
         let shoulder = dof(&s, "l_shoulder", 0);
@@ -893,8 +898,7 @@ mod tests {
                 p
             })
             .collect();
-        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
-        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        let data = prior_of(&s, &clip);
         let mut prior = PriorRuntime::new(data, &s).expect("runtime");
         let mut tasks = trackers(&s, &clip[100]);
         let mut posture = clip[100].clone();
@@ -926,8 +930,7 @@ mod tests {
     fn the_legs_take_the_prediction_before_the_solve() {
         let s = default_humanoid().expect("humanoid");
         let clip = motion(&s, 300);
-        let info = ClipInfo { name: "m.bvh".into(), subject: None, frames: 0, rate_hz: 60.0, source: "test".into() };
-        let data = Arc::new(PriorData::from_clips(&s, vec![(info, clip.clone())], "test"));
+        let data = prior_of(&s, &clip);
         let mut prior = PriorRuntime::new(data, &s).expect("runtime");
         let truth = &clip[170];
         let mut tasks = trackers(&s, truth);
