@@ -90,9 +90,9 @@ pub fn map_humanoid_limits(skeleton: &mut Skeleton) -> Vec<String> {
 /// channel): the humanoid's joint does not turn that way, and an unlimited channel there lets the
 /// solver fold a knee sideways or spin a clavicle, the arm with it, whenever that meets a goal
 /// sooner. The range is wide because a rig's flexion axis may be oblique to its channels: the CMU
-/// skeleton's knees bend about an axis some 15 to 20 degrees off their first channel, which puts
-/// up to 20 degrees into the other two at 90 degrees of flexion (and sin 20 x 140 = 48 at full
-/// flexion); a narrower range there stops the knee bending and the solve goes astray.
+/// skeleton's captures hold 6 to 20 degrees in their knees' second and third channels while the
+/// knee flexes by up to 88, and ranges of 10 or 20 degrees there sent six_point's solve astray on
+/// CMU 01_01 (3 runs of 5).
 const UNMATCHED_RANGE_DEG: f64 = 45.0;
 
 /// Maps the ranges of `reference` (in its zero pose) onto `skeleton` (in its neutral pose).

@@ -52,8 +52,8 @@ pub const HOLDING_MIN_YAW_RAD: f64 = std::f64::consts::FRAC_PI_4;
 /// applied whatever the turn, small ones included: the first solve then starts from the same
 /// posture relative to the sensors whatever the performer's heading, and since the solve itself
 /// does not depend on the heading, a take turned about the up axis reconstructs as the unturned
-/// one does (with a threshold of 45 degrees, CMU 01_01 started at its own heading and turned by 90
-/// degrees settled in postures 3 mm of MPJPE apart). The exception is a recipe that holds joints
+/// one does (with a threshold of 45 degrees, CMU 01_01 at its own heading and turned by 90 degrees
+/// settled 1 to 3 mm of MPJPE apart). The exception is a recipe that holds joints
 /// where the skeleton starts (`fix_position` with no goal), which is turned only beyond
 /// [`HOLDING_MIN_YAW_RAD`]. Needs two goals or more spread on the floor; returns what it did.
 pub fn face_goals(skeleton: &Skeleton, tasks: &TaskSet, posture: &mut Posture, world_up: UpAxis) -> Option<Placement> {
