@@ -117,3 +117,19 @@ fn a_stall_at_the_limits_does_not_leave_the_feet_off() {
     eprintln!("six_point on the retargeted dance: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
     assert_feet_met(m);
 }
+
+/// A wide lunge retargeted onto the humanoid (`cmu_05_06`, frame 234: the ankles 1.34 m apart, the
+/// root at the straight leg's reach from one of them), solved by `six_point`: warm-started from the
+/// frame before, the body stood in a basin where a knee on its extension limit clamped away every
+/// step towards the feet's goals, which stayed 42.5 mm off. Offline, such a frame is solved again
+/// from the neutral pose and the better solve kept (`session::restart_from_neutral`); the feet are
+/// then met on every frame.
+#[test]
+fn a_lunge_the_warm_start_cannot_reach_is_solved_from_the_neutral_pose() {
+    let Some(truth) = retargeted_truth("cmu_05_06_ccrig.bvh") else { return };
+    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
+    let m = &evaluate(&truth, "six_point.rhai", options);
+    eprintln!("six_point on the retargeted lunge: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
+    assert_feet_met(m);
+    assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
+}

@@ -114,6 +114,9 @@ pub struct Session {
     /// The point goals of the last frame and of this one, by constraint: a frame whose goals jumped
     /// from the last frame's is a cut ([`goals_jumped`]).
     goals: [Vec<(crate::tasks::TaskHandle, glam::DVec3)>; 2],
+    /// Whether the last frame ended with its highest level within tolerance (see
+    /// [`Session::restart_from_neutral`]).
+    highest_met_last: bool,
 }
 
 impl Session {
@@ -144,6 +147,7 @@ impl Session {
             errors_dropped: 0,
             messages: Vec::new(),
             frames: 0,
+            highest_met_last: true,
             last_time_s: None,
             calibrated_markers: None,
             osc: None,
@@ -391,6 +395,18 @@ impl Session {
             &params,
             &mut self.report,
         );
+        let highest_met = highest_level(&self.report).is_none_or(|(met, _)| met);
+        if offline && !highest_met && self.highest_met_last && self.frames > 0 && !cut {
+            restart_from_neutral(
+                &mut self.solver,
+                (&self.skeleton, &mut self.tasks, &mut self.posture),
+                &self.options,
+                &params,
+                (&mut self.report, &mut self.messages),
+                frame.index,
+            );
+        }
+        self.highest_met_last = highest_level(&self.report).is_none_or(|(met, _)| met);
         let t3 = Instant::now();
         self.summary.add(&self.report);
         let generation = self.recipe.generation();
@@ -561,8 +577,7 @@ fn converge_highest_level(
     {
         return;
     }
-    let Some(top) = report.tasks.iter().filter(|t| t.active).map(|t| t.priority).min() else { return };
-    if report.tasks.iter().all(|t| !t.active || t.priority != top || t.within_tolerance) {
+    if highest_level(report).is_none_or(|(met, _)| met) {
         return;
     }
     let (done, time_us, passes) = (report.iterations, report.time_us, report.clamp_passes);
@@ -571,6 +586,68 @@ fn converge_highest_level(
     report.iterations += done;
     report.time_us += time_us;
     report.clamp_passes += passes;
+}
+
+/// Offline, a frame whose highest level ends outside its tolerance while the last frame met it
+/// is solved once more from the neutral standing pose, as a first frame (its iteration cap and
+/// the turn to face the sensors), and the solve whose highest level is nearer its goals is kept.
+///
+/// A warm start follows the body from frame to frame, and a fast or extreme movement can carry it
+/// into a basin that no step leaves: on a wide lunge retargeted onto the humanoid (corpus clip
+/// `cmu_05_06`, frame 234) the pelvis stood 18 cm off with a knee on its extension limit, so
+/// every step towards the feet's goals was clamped away and the feet, level 1, stayed 42 mm off
+/// for as many iterations as the frame was given. A goal that no posture reaches fails from both
+/// starts; it pays the second solve once, on the frame where it starts to fail, since the
+/// restart waits for a frame that met its highest level again. Online runs keep their budget.
+fn restart_from_neutral(
+    solver: &mut Solver,
+    (skeleton, tasks, posture): (&Skeleton, &mut TaskSet, &mut Posture),
+    options: &SessionOptions,
+    params: &SolverParams,
+    (report, messages): (&mut SolveReport, &mut Vec<String>),
+    frame_index: u64,
+) {
+    let Some((_, warm_error)) = highest_level(report) else { return };
+    let warm_posture = posture.clone();
+    let warm_report = report.clone();
+    let warm_work = (report.iterations, report.time_us, report.clamp_passes);
+    let mut first = params.clone();
+    first.max_iterations = first.max_iterations.max(options.first_frame_iterations);
+    first.budget_us = None;
+    *posture = Posture::neutral(skeleton);
+    crate::solver::align_up(skeleton, posture, options.up);
+    if crate::solver::align::face_goals(skeleton, tasks, posture, options.up).is_some() {
+        positions_first(solver, (skeleton, tasks, posture), &first, report);
+    }
+    solver.solve_into(skeleton, tasks, posture, &first, report);
+    let restart_error = highest_level(report).map_or(f64::INFINITY, |(_, error)| error);
+    let restart_work = (report.iterations, report.time_us, report.clamp_passes);
+    if restart_error < warm_error {
+        messages.push(format!(
+            "frame {frame_index}: the highest level stayed {:.1} mm off from the last frame's posture; \
+             solved again from the neutral pose: {:.1} mm",
+            warm_error * 1e3,
+            restart_error * 1e3
+        ));
+    } else {
+        // Back to the warm solve: its posture, its residuals, and forward kinematics for the sinks.
+        *posture = warm_posture;
+        solver.evaluate(skeleton, tasks, posture, options.up, report);
+        *report = warm_report;
+    }
+    // The frame's work counts both solves.
+    report.iterations = warm_work.0 + restart_work.0;
+    report.time_us = warm_work.1 + restart_work.1;
+    report.clamp_passes = warm_work.2 + restart_work.2;
+}
+
+/// Whether the highest level with an active task is within its tolerance (every task of it), and
+/// the root of the sum of its tasks' squared residuals; `None` without an active task.
+fn highest_level(report: &SolveReport) -> Option<(bool, f64)> {
+    let top = report.tasks.iter().filter(|t| t.active).map(|t| t.priority).min()?;
+    let level = report.tasks.iter().filter(|t| t.active && t.priority == top);
+    let met = level.clone().all(|t| t.within_tolerance);
+    Some((met, level.map(|t| t.residual * t.residual).sum::<f64>().sqrt()))
 }
 
 /// The prior's constraints for this frame, from the goals the recipe just set (a function of the
