@@ -22,6 +22,31 @@ impl Sample {
     }
 }
 
+/// A point that moved faster than this between two frames did not follow a body: no segment of a
+/// performer moves this fast (a boxer's fist peaks near 10 m/s), so the stream cut to another take
+/// or place (a bind pose before the motion, an edit, a tracker that found its origin again).
+pub const CUT_SPEED_M_S: f64 = 20.0;
+/// ... and further than this, so that a frame rate far above the body's own bandwidth (or a time
+/// stamp step near zero) does not make sensor noise a cut.
+pub const CUT_MIN_M: f64 = 0.25;
+
+/// Whether a point that was at `before_m` and is at `now_m` `dt_s` later jumped: moved further than
+/// [`CUT_MIN_M`] and faster than [`CUT_SPEED_M_S`]. The session solves such a frame as a first frame,
+/// and the offline low-pass filters the samples on either side as separate runs, so that neither
+/// smears a teleport over the frames around it.
+///
+/// ```
+/// use glam::DVec3;
+/// use primo::frame::jumped;
+/// // 2.4 m in one frame at 60 Hz (a recording that starts with a bind pose at the origin):
+/// assert!(jumped(DVec3::ZERO, DVec3::new(0.5, 0.0, -2.35), 1.0 / 60.0));
+/// // A fast hand, 0.2 m in one frame at 60 Hz (12 m/s):
+/// assert!(!jumped(DVec3::ZERO, DVec3::new(0.2, 0.0, 0.0), 1.0 / 60.0));
+/// ```
+pub fn jumped(before_m: DVec3, now_m: DVec3, dt_s: f64) -> bool {
+    (now_m - before_m).length() > CUT_MIN_M.max(CUT_SPEED_M_S * dt_s)
+}
+
 /// Named samples at one instant. Sensor names are shared between frames of one stream.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SensorFrame {

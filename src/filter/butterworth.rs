@@ -172,6 +172,7 @@ pub fn filtfilt_sensor(recording: &mut Recording, sensor: usize, cutoff_hz: f64)
         return false;
     };
     let pad = pad_for(cutoff_hz, recording.rate_hz);
+    let dt_s = 1.0 / recording.rate_hz;
     let frames = recording.frame_count();
     let mut f = 0;
     while f < frames {
@@ -179,8 +180,20 @@ pub fn filtfilt_sensor(recording: &mut Recording, sensor: usize, cutoff_hz: f64)
             f += 1;
             continue;
         }
+        // A run ends where the sensor is lost, and where it jumps (`crate::frame::jumped`): the
+        // low-pass of a teleport (the subject-7 takes of the CMU corpus start with a bind pose at
+        // the origin, 2.4 m from the first frame of motion) is a ramp over the frames on both sides,
+        // which puts the feet's goals a metre off for several frames.
         let start = f;
-        while f < frames && usable(recording, f, sensor) {
+        f += 1;
+        while f < frames
+            && usable(recording, f, sensor)
+            && !crate::frame::jumped(
+                recording.sample(f - 1, sensor).position,
+                recording.sample(f, sensor).position,
+                dt_s,
+            )
+        {
             f += 1;
         }
         let samples: Vec<_> = (start..f).map(|k| recording.sample(k, sensor)).collect();
@@ -246,6 +259,31 @@ mod tests {
         let out = s.filtfilt(&line, pad_for(6.0, rate));
         for (a, b) in line.iter().zip(&out) {
             assert!((a - b).abs() < 1e-6, "{a} {b}");
+        }
+    }
+
+    /// A take that starts with a bind pose at the origin, 2.4 m from where the motion starts on the
+    /// next frame (as the CMU subject-7 clips do): each side is filtered alone, so the motion keeps
+    /// its own path from its first frame and the bind pose stays where it was. Filtered as one run,
+    /// the ramp of the jump puts the second frame over a metre off.
+    #[test]
+    fn a_jump_splits_the_run() {
+        let rate = 60.0;
+        let walk = |f: usize| DVec3::new(2.4 + 1.2 * f as f64 / rate, 0.0, 0.9);
+        let mut rec = Recording::new(vec!["foot".into()], 120, rate);
+        rec.set_sample(0, 0, crate::frame::Sample::at(DVec3::ZERO));
+        for f in 1..120 {
+            rec.set_sample(f, 0, crate::frame::Sample::at(walk(f)));
+        }
+        let joined = Butterworth2::zero_phase(6.0, rate)
+            .expect("valid cut-off")
+            .filtfilt(&(0..120).map(|f| rec.sample(f, 0).position.x).collect::<Vec<_>>(), pad_for(6.0, rate));
+        assert!((joined[1] - walk(1).x).abs() > 1.0, "one run would smear the jump: {}", joined[1]);
+        assert!(filtfilt_sensor(&mut rec, 0, 6.0));
+        assert!(rec.sample(0, 0).position.length() < 1e-9, "the bind pose moved: {}", rec.sample(0, 0).position);
+        for f in 1..120 {
+            let off_m = (rec.sample(f, 0).position - walk(f)).length();
+            assert!(off_m < 1e-6, "frame {f}: {off_m} m off the walk");
         }
     }
 
