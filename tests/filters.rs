@@ -253,10 +253,9 @@ fn six_point_with_5_mm_noise_filtered() {
     let clip = primo::recordings::bvh::read_bvh(&data.join("bvh/cmu_01_01.bvh"), 0.0254 / 0.45).expect("clip");
     let recipe = root().join("scripts/six_point.rhai");
     let sensors = "head=skullbase,lhand=l_wrist,rhand=r_wrist,pelvis=humanoid_root,lfoot=l_ankle,rfoot=r_ankle";
-    // 1200 frames, the window of the figures in docs/filters.md. The first frames hold the clip's
-    // jump out of its T-pose, which a zero-phase low-pass smears over several frames. Measured:
-    // noise-free 2.40 cm, filtered 2.53 cm (5.4 % above; seeds 2 and 3: 8.3 and 6.3 %), unfiltered
-    // 2.97 cm.
+    // 1200 frames, the window of the figures in docs/filters.md. The first frames hold the hands'
+    // jump out of the clip's T-pose, where the low-pass splits their runs. Measured: noise-free
+    // 2.40 cm, filtered 2.50 cm (4.2 % above; seeds 2 and 3: 7.1 and -0.8 %), unfiltered 2.94 cm.
     let options = primo::eval::EvalOptions { sensors: sensors.into(), frames: Some(1200), ..Default::default() };
     let clean = primo::eval::evaluate(&clip, &recipe, &[root().join("scripts")], &options).expect("noise-free run");
     let noisy_options = primo::eval::EvalOptions {

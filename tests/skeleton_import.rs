@@ -354,6 +354,72 @@ fn the_cmu_skeleton_gets_limits_that_fit_its_motion() {
     }
 }
 
+/// Widths, in degrees, of a clip's knee channels that are not the flexion axis.
+fn knee_side_play_deg(skeleton: &Skeleton) -> Vec<f64> {
+    hinge_dofs(skeleton)
+        .iter()
+        .filter(|(name, _)| name.ends_with("_knee"))
+        .filter_map(|(_, i)| skeleton.dof(*i).limits.map(|(lo, hi)| (hi - lo).to_degrees()))
+        .filter(|w| *w < 100.0)
+        .collect()
+}
+
+/// A knee's channels other than its flexion get the play that flexion about the rig's own axis
+/// puts into them: the game rig's knees bend 1 to 4 degrees off their third channel and get +-8
+/// to +-15 degrees, the CMU skeleton's about 20 degrees off and keep +-45. The game-rig corpus
+/// keeps those channels within 5 degrees of zero except on four of subject 5's dance clips (up to
+/// 70 degrees on some frames): 0.2 % of its samples leave the ranges (1 % is allowed), and with them `six_point` bends the knees forwards
+/// on a walk where +-45 let it fold them sideways (`cmu_07_05_ccrig.bvh`: knees 6.6 and 6.2 cm off
+/// on average; now about 1).
+#[test]
+fn a_knee_gets_the_sideways_play_of_its_own_flexion_axis() {
+    if let Some(path) = shared("bvh/cmu_01_01.bvh") {
+        let clip = read_bvh(&path, 0.0254 / 0.45).unwrap_or_else(|e| panic!("{e}"));
+        let play = knee_side_play_deg(&clip.skeleton);
+        assert_eq!(play.len(), 4, "{play:?}");
+        assert!(play.iter().all(|w| (w - 90.0).abs() < 1e-6), "CMU knees: {play:?}");
+    }
+    let Some(corpus) = shared("corpus/ccrig") else { return };
+    let mut clips: Vec<PathBuf> = std::fs::read_dir(&corpus)
+        .unwrap_or_else(|e| panic!("{}: {e}", corpus.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "bvh"))
+        .collect();
+    clips.sort();
+    assert!(!clips.is_empty(), "no clips in {}", corpus.display());
+    let slack = 1f64.to_radians();
+    let (mut samples, mut outside) = (0usize, 0usize);
+    for path in &clips {
+        let clip = read_bvh(path, 0.01).unwrap_or_else(|e| panic!("{e}"));
+        let s = &clip.skeleton;
+        let play = knee_side_play_deg(s);
+        assert_eq!(play.len(), 4, "{}: {play:?}", path.display());
+        assert!(play.iter().all(|w| (10.0..40.0).contains(w)), "{}: game-rig knees {play:?}", path.display());
+        for (_, i) in hinge_dofs(s).iter().filter(|(name, _)| name.ends_with("_knee")) {
+            let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
+            if (hi - lo).to_degrees() >= 100.0 {
+                continue; // the flexion channel
+            }
+            samples += clip.postures.len();
+            outside += clip.postures.iter().filter(|p| p.q[*i] < lo - slack || p.q[*i] > hi + slack).count();
+        }
+    }
+    let share = outside as f64 / samples as f64;
+    eprintln!("knee side channels outside their ranges: {outside} of {samples} samples ({:.2} %)", 100.0 * share);
+    assert!(share < 0.01, "{outside} of {samples} knee side-channel samples outside their ranges");
+    let walk = corpus.join("cmu_07_05_ccrig.bvh");
+    let clip = read_bvh(&walk, 0.01).unwrap_or_else(|e| panic!("{e}"));
+    let project = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let options = eval::EvalOptions { sensors: SIX.into(), ..Default::default() };
+    let m = eval::evaluate(&clip, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .prioritized;
+    for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
+        let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
+        assert!(e.position_cm < 2.5, "{knee} {:.2} cm off on average", e.position_cm);
+    }
+}
+
 /// `lock(joint)` freezes a joint at its neutral value, `unlock(joint)` frees a default lock.
 #[test]
 fn recipes_lock_and_unlock_joints() {

@@ -95,6 +95,30 @@ pub fn map_humanoid_limits(skeleton: &mut Skeleton) -> Vec<String> {
 /// CMU 01_01 (3 runs of 5).
 const UNMATCHED_RANGE_DEG: f64 = 45.0;
 
+/// Added to what a hinge's oblique flexion axis puts into its other channels (see
+/// [`unmatched_range_rad`]), for the rig's own small departures from a pure hinge.
+const HINGE_MARGIN_DEG: f64 = 5.0;
+
+/// The range, about neutral, of a channel that none of the humanoid joint's axes matches. For a
+/// humanoid hinge (one rotation, the knee) it is what flexion about an axis oblique to the rig's
+/// nearest channel puts into the others: flexing by phi about an axis theta off a channel turns
+/// about the perpendicular by about phi sin(theta), so the knee's full range times the sine of
+/// the rig's obliquity, plus [`HINGE_MARGIN_DEG`], at most [`UNMATCHED_RANGE_DEG`]. The CMU
+/// skeleton's knees bend about an axis 19 to 21 degrees off their third channel (|cos| 0.946 and
+/// 0.934 in its neutral pose): 140 x sin 19 + 5 = 51, so they keep the 45. The game rig's are 4
+/// degrees off (|cos| 0.997): 140 x sin 4.2 + 5 = 15, where 45 let `six_point` fold the knee
+/// sideways by 29 degrees in place of 30 of flexion (`cmu_07_05_ccrig.bvh`, frame 40).
+fn unmatched_range_rad(hinge: Option<(f64, f64)>) -> f64 {
+    let wide = UNMATCHED_RANGE_DEG.to_radians();
+    match hinge {
+        Some((cos, flexion_range_rad)) => {
+            let sin = (1.0 - cos * cos).max(0.0).sqrt();
+            (flexion_range_rad * sin + HINGE_MARGIN_DEG.to_radians()).min(wide)
+        }
+        None => wide,
+    }
+}
+
 /// Maps the ranges of `reference` (in its zero pose) onto `skeleton` (in its neutral pose).
 pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<String> {
     let mut notes = Vec::new();
@@ -125,6 +149,21 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
         // protraction, which has a range, not a limb's axial rotation.
         let limb = !SPINE.contains(name) && !name.ends_with("_sternoclavicular");
         let axial = |world_axis: DVec3| world_axis.dot(ref_axes.2).abs() >= SAME_AXIS_COS;
+        // A humanoid hinge with a range: how well the rig's nearest channel matches its axis.
+        let ref_rotations: Vec<usize> =
+            reference.dof_range(h).filter(|&r| reference.dof(r).kind == DofKind::Rotation).collect();
+        let hinge = match ref_rotations[..] {
+            [r] => reference.dof(r).limits.map(|(lo, hi)| {
+                let ref_axis = in_body(ref_axes, ref_fk.dof_axis_world[r]);
+                let cos = skeleton
+                    .dof_range(j)
+                    .filter(|&i| skeleton.dof(i).kind == DofKind::Rotation)
+                    .map(|i| in_body(axes, fk.dof_axis_world[i]).dot(ref_axis).abs())
+                    .fold(0.0, f64::max);
+                (cos, hi - lo)
+            }),
+            _ => None,
+        };
         for i in skeleton.dof_range(j) {
             if skeleton.dof(i).kind != DofKind::Rotation {
                 continue;
@@ -173,11 +212,12 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
                 }
                 _ => {
                     let n = skeleton.dof(i).neutral;
-                    let w = UNMATCHED_RANGE_DEG.to_radians();
+                    let w = unmatched_range_rad(hinge);
                     if skeleton.set_dof_limits(i, Some((n - w, n + w)), LimitSource::Humanoid).is_ok() {
                         parts.push(format!(
-                            "dof {channel}: no axis of the humanoid's joint within 25 deg, neutral +- \
-                             {UNMATCHED_RANGE_DEG:.0} ({:.0}..{:.0} deg)",
+                            "dof {channel}: no axis of the humanoid's joint within 25 deg, neutral +- {:.0} \
+                             ({:.0}..{:.0} deg)",
+                            w.to_degrees(),
                             (n - w).to_degrees(),
                             (n + w).to_degrees()
                         ));
@@ -188,6 +228,74 @@ pub fn map_limits_from(reference: &Skeleton, skeleton: &mut Skeleton) -> Vec<Str
         notes.push(format!("{name} ({joint_name}): {}", parts.join("; ")));
     }
     notes
+}
+
+/// How far into its range a mapped hinge channel starts a solve from the neutral pose (see
+/// [`bend_mapped_hinges`]).
+const START_BEND_DEG: f64 = 15.0;
+
+/// Bends, in `posture` (a start for the solver, not an attraction target), each channel that the
+/// humanoid's ranges were mapped onto ([`LimitSource::Humanoid`]) and that sits on one end of its
+/// range, of a joint whose other rotation channels have the narrow ranges of a hinge that bends
+/// about one of its channels, [`START_BEND_DEG`] into the range: a knee straight in the neutral
+/// pose, on a rig that gives it three channels.
+///
+/// A straight hinge is a singular configuration: flexion about any axis across the bone changes
+/// the distance from hip to ankle only to second order, so the first step towards a nearer foot
+/// bends whichever channel moves the foot towards its goal, and on a rig whose knee has two more
+/// channels (each with a range, [`unmatched_range_rad`]) that can be a sideways fold, which later
+/// frames keep. Started bent, the flexion channel is the one with a first-order effect, as a
+/// "preferred angle" does in DCC tools' IK chains. Measured with `six_point` on the 44 clips of
+/// the game-rig corpus (`primo eval --truth CLIP --units cm`, knees already limited to 15
+/// degrees sideways): mean MPJPE 1.61 to 1.58 cm, worst clip 3.22 to 2.60 cm. The default
+/// humanoid's hinges (given limits, one flexion channel at the knee) start straight.
+///
+/// Only the joints marked in `moved` (by joint index) are bent: those a constraint's solve moves.
+/// A hinge no constraint reaches would otherwise stay bent, since nothing asks it to straighten.
+pub fn bend_mapped_hinges(skeleton: &Skeleton, posture: &mut Posture, moved: &[bool]) {
+    let bend = START_BEND_DEG.to_radians();
+    for j in 0..skeleton.joint_count() {
+        if !moved.get(j).copied().unwrap_or(false) {
+            continue;
+        }
+        let range = skeleton.dof_range(j);
+        // Only a hinge whose flexion is its one mapped channel: its other channels have the narrow
+        // ranges of a rig whose flexion axis matches a channel ([`unmatched_range_rad`]). Where the
+        // axis is oblique (the CMU skeleton's knees, 20 degrees off) or spread over free channels
+        // (elbows), that channel is not the flexion, and bending it sent the solve astray: six_point
+        // on CMU 01_01 with a 5 % smaller avatar, 2.99 against 4.54 cm, an upper arm turned over.
+        let narrow = UNMATCHED_RANGE_DEG.to_radians();
+        let rotations: Vec<usize> = range.clone().filter(|&i| skeleton.dof(i).kind == DofKind::Rotation).collect();
+        let side_channels_narrow = rotations.iter().filter(|&&i| !on_range_end(skeleton, posture, i)).all(|&i| {
+            skeleton.dof(i).limit_source == LimitSource::Humanoid
+                && skeleton.dof(i).limits.is_some_and(|(lo, hi)| hi - lo < 2.0 * narrow - 1e-9)
+        });
+        if rotations.len() < 2 || !side_channels_narrow {
+            continue;
+        }
+        for i in range {
+            let dof = skeleton.dof(i);
+            let (Some((lo, hi)), LimitSource::Humanoid) = (dof.limits, dof.limit_source) else { continue };
+            let Some(q) = posture.q.get_mut(i) else { continue };
+            if hi - lo <= bend {
+                continue;
+            }
+            if (*q - hi).abs() <= 1e-9 {
+                *q = hi - bend;
+            } else if (*q - lo).abs() <= 1e-9 {
+                *q = lo + bend;
+            }
+        }
+    }
+}
+
+/// Whether channel `dof` of `posture` sits on one end of its mapped range.
+fn on_range_end(skeleton: &Skeleton, posture: &Posture, dof: usize) -> bool {
+    let d = skeleton.dof(dof);
+    match (d.limits, d.limit_source, posture.q.get(dof)) {
+        (Some((lo, hi)), LimitSource::Humanoid, Some(q)) => (q - lo).abs() <= 1e-9 || (q - hi).abs() <= 1e-9,
+        _ => false,
+    }
 }
 
 fn axis_label(skeleton: &Skeleton, dof: usize) -> &'static str {

@@ -128,8 +128,8 @@ impl Session {
         recipe.current_mut().install(&mut tasks, &skeleton);
         // The first frame converges from the neutral standing pose (the zero pose of the default
         // humanoid; on imported rigs the zero pose may have the limbs pointing anywhere).
-        let mut posture = Posture::neutral(&skeleton);
-        crate::solver::align_up(&skeleton, &mut posture, options.up);
+        let locked: Vec<bool> = (0..skeleton.joint_count()).map(|j| skeleton.is_locked(j)).collect();
+        let posture = start_posture(&skeleton, &tasks, &locked, options.up);
         let params = SolverParams::default();
         let mut s = Session {
             skeleton,
@@ -399,7 +399,7 @@ impl Session {
         if offline && !highest_met && self.highest_met_last && self.frames > 0 && !cut {
             restart_from_neutral(
                 &mut self.solver,
-                (&self.skeleton, &mut self.tasks, &mut self.posture),
+                (&self.skeleton, &mut self.tasks, &mut self.posture, &self.locked),
                 &self.options,
                 &params,
                 (&mut self.report, &mut self.messages),
@@ -526,20 +526,11 @@ fn positions_first(
     }
 }
 
-/// A point goal that moved faster than this since the last frame did not follow a body: no segment
-/// of a performer moves this fast (a boxer's fist peaks near 10 m/s), so the recording cut to
-/// another take or place (a bind pose before the motion, an edit, a tracker that found its origin
-/// again).
-const CUT_SPEED_M_S: f64 = 20.0;
-/// ... and further than this, so that a frame rate far above the body's own bandwidth (or a time
-/// stamp step near zero) does not make sensor noise a cut.
-const CUT_MIN_M: f64 = 0.25;
-
-/// Whether an enabled point goal (a sensor's position or pose) moved from where it was on the last
-/// frame further than [`CUT_MIN_M`] and faster than [`CUT_SPEED_M_S`]; records this frame's goals for
-/// the next. Offline, such a frame is solved as a first frame (its iteration cap, and the turn to face
-/// the sensors), so that the lower levels do not spend the frames after a cut catching up; the
-/// frame's message says when it happened.
+/// Whether an enabled point goal (a sensor's position or pose) jumped since the last frame
+/// ([`crate::frame::jumped`]); records this frame's goals for the next. Offline, such a frame is
+/// solved as a first frame (its iteration cap, and the turn to face the sensors), so that the lower
+/// levels do not spend the frames after a cut catching up; the frame's message says when it
+/// happened.
 fn goals_jumped(tasks: &TaskSet, goals: &mut [Vec<(crate::tasks::TaskHandle, glam::DVec3)>; 2], dt_s: f64) -> bool {
     let [last, now] = goals;
     now.clear();
@@ -550,12 +541,38 @@ fn goals_jumped(tasks: &TaskSet, goals: &mut [Vec<(crate::tasks::TaskHandle, gla
         _ => None,
     }));
     let jumped = now.iter().any(|(h, goal_m)| {
-        last.iter()
-            .find(|(g, _)| g == h)
-            .is_some_and(|(_, before_m)| (*goal_m - *before_m).length() > CUT_MIN_M.max(CUT_SPEED_M_S * dt_s))
+        last.iter().find(|(g, _)| g == h).is_some_and(|(_, before_m)| crate::frame::jumped(*before_m, *goal_m, dt_s))
     });
     std::mem::swap(last, now);
     jumped
+}
+
+/// Where a solve from scratch starts (the first frame, a restart): the neutral standing pose, its up
+/// axis along the world's, with the mapped hinges that a constraint moves bent a little
+/// ([`crate::rig::limits::bend_mapped_hinges`]). A joint moves for a constraint when it lies between
+/// the constraint's effector and the root and the constraint recruits one of its free dofs.
+fn start_posture(skeleton: &Skeleton, tasks: &TaskSet, locked: &[bool], up: crate::skeleton::UpAxis) -> Posture {
+    let mut posture = Posture::neutral(skeleton);
+    let scope: Vec<bool> =
+        (0..skeleton.dof_count()).map(|i| !locked.get(skeleton.dof_joint(i)).copied().unwrap_or(false)).collect();
+    let mut moved = vec![false; skeleton.joint_count()];
+    let mut mask = Vec::new();
+    for (_, task) in tasks.iter() {
+        if !task.enabled || matches!(task.kind, TaskKind::Posture { .. }) {
+            continue;
+        }
+        crate::tasks::recruit_mask(skeleton, task, &scope, &mut mask);
+        let mut joint = task.kind.effector();
+        while let Some(j) = joint {
+            if skeleton.dof_range(j).any(|i| mask.get(i).copied().unwrap_or(false)) {
+                moved[j] = true;
+            }
+            joint = skeleton.joint(j).parent;
+        }
+    }
+    crate::rig::limits::bend_mapped_hinges(skeleton, &mut posture, &moved);
+    crate::solver::align_up(skeleton, &mut posture, up);
+    posture
 }
 
 /// Offline, a frame whose highest level is still outside its tolerance when the iteration cap
@@ -601,7 +618,7 @@ fn converge_highest_level(
 /// restart waits for a frame that met its highest level again. Online runs keep their budget.
 fn restart_from_neutral(
     solver: &mut Solver,
-    (skeleton, tasks, posture): (&Skeleton, &mut TaskSet, &mut Posture),
+    (skeleton, tasks, posture, locked): (&Skeleton, &mut TaskSet, &mut Posture, &[bool]),
     options: &SessionOptions,
     params: &SolverParams,
     (report, messages): (&mut SolveReport, &mut Vec<String>),
@@ -614,8 +631,7 @@ fn restart_from_neutral(
     let mut first = params.clone();
     first.max_iterations = first.max_iterations.max(options.first_frame_iterations);
     first.budget_us = None;
-    *posture = Posture::neutral(skeleton);
-    crate::solver::align_up(skeleton, posture, options.up);
+    *posture = start_posture(skeleton, tasks, locked, options.up);
     if crate::solver::align::face_goals(skeleton, tasks, posture, options.up).is_some() {
         positions_first(solver, (skeleton, tasks, posture), &first, report);
     }
