@@ -34,6 +34,17 @@ fn assert_feet_met(m: &primo::eval::Metrics) {
     assert!(feet.residual_max < 1e-3, "feet {} off", feet.residual_max);
 }
 
+/// `six_point` on corpus clip `clip` retargeted onto the humanoid, with its feet (level 1) asserted
+/// met on every frame; `None` (the test skips) when the clip is absent.
+fn six_point_retargeted(clip: &str, what: &str) -> Option<primo::eval::Metrics> {
+    let truth = retargeted_truth(clip)?;
+    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
+    let m = evaluate(&truth, "six_point.rhai", options);
+    eprintln!("six_point on the retargeted {what}: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
+    assert_feet_met(&m);
+    Some(m)
+}
+
 /// `recipe` from scripts/ on virtual sensors of `truth`.
 fn evaluate(
     truth: &primo::recordings::MotionClip,
@@ -74,11 +85,7 @@ fn corpus_clips_retarget_onto_the_humanoid_within_centimetres() {
 /// on every frame (MPJPE 70 to 90 cm on this clip).
 #[test]
 fn a_performer_facing_away_from_the_humanoid_is_solved_from_the_first_frame() {
-    let Some(truth) = retargeted_truth("cmu_07_03_ccrig.bvh") else { return };
-    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
-    let m = &evaluate(&truth, "six_point.rhai", options);
-    eprintln!("six_point on the retargeted clip: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
-    assert_feet_met(m);
+    let Some(m) = six_point_retargeted("cmu_07_03_ccrig.bvh", "clip") else { return };
     assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
 }
 
@@ -111,11 +118,8 @@ fn raised_hands_are_reached_after_the_first_frame_turns_the_body() {
 /// are met on every frame.
 #[test]
 fn a_stall_at_the_limits_does_not_leave_the_feet_off() {
-    let Some(truth) = retargeted_truth("cmu_05_16_ccrig.bvh") else { return };
-    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
-    let m = &evaluate(&truth, "six_point.rhai", options);
-    eprintln!("six_point on the retargeted dance: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
-    assert_feet_met(m);
+    // (skips inside when the clip is absent)
+    six_point_retargeted("cmu_05_16_ccrig.bvh", "dance");
 }
 
 /// A wide lunge retargeted onto the humanoid (`cmu_05_06`, frame 234: the ankles 1.34 m apart, the
@@ -126,10 +130,6 @@ fn a_stall_at_the_limits_does_not_leave_the_feet_off() {
 /// then met on every frame.
 #[test]
 fn a_lunge_the_warm_start_cannot_reach_is_solved_from_the_neutral_pose() {
-    let Some(truth) = retargeted_truth("cmu_05_06_ccrig.bvh") else { return };
-    let options = primo::eval::EvalOptions { sensors: SIX_POINT.into(), ..Default::default() };
-    let m = &evaluate(&truth, "six_point.rhai", options);
-    eprintln!("six_point on the retargeted lunge: MPJPE {:.2} cm, levels {:?}", m.mpjpe_cm, m.levels);
-    assert_feet_met(m);
+    let Some(m) = six_point_retargeted("cmu_05_06_ccrig.bvh", "lunge") else { return };
     assert!(m.mpjpe_cm < 3.0, "MPJPE {} cm", m.mpjpe_cm);
 }
