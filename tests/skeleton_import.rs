@@ -364,13 +364,15 @@ fn knee_side_play_deg(skeleton: &Skeleton) -> Vec<f64> {
         .collect()
 }
 
-/// A knee's channels other than its flexion get the play that flexion about the rig's own axis
-/// puts into them: the game rig's knees bend 1 to 4 degrees off their third channel and get +-8
-/// to +-15 degrees, the CMU skeleton's about 20 degrees off and keep +-45. The game-rig corpus
-/// keeps those channels within 5 degrees of zero except on four of subject 5's dance clips (up to
-/// 70 degrees on some frames): 0.2 % of its samples leave the ranges (1 % is allowed), and with them `six_point` bends the knees forwards
-/// on a walk where +-45 let it fold them sideways (`cmu_07_05_ccrig.bvh`: knees 6.6 and 6.2 cm off
-/// on average; now about 1).
+/// A knee's channels other than its flexion get the play that the rig's own flexion axis leaves
+/// them: the game rig's knee channels lie 1 to 4 degrees off the humanoid's flexion axis, so they
+/// are its flexion and the other two get +-5 degrees; the CMU skeleton's lie about 20 degrees off
+/// (its frames follow the world, not the bones) and keep +-45. The game-rig corpus keeps those
+/// channels within 5 degrees of zero except on four of subject 5's dance clips (up to 70 degrees
+/// on some frames): 0.3 % of its samples leave the ranges (1 % is allowed). With them `six_point`
+/// bends the knees forwards where +-45 let it fold them sideways: `cmu_07_05_ccrig.bvh` knees 6.6
+/// and 6.2 cm off on average, now under 1; the walk `cmu_02_01_walk_ccrig.bvh` 15.0 and 4.7, now
+/// 3.4 and 3.7.
 #[test]
 fn a_knee_gets_the_sideways_play_of_its_own_flexion_axis() {
     if let Some(path) = shared("bvh/cmu_01_01.bvh") {
@@ -394,7 +396,7 @@ fn a_knee_gets_the_sideways_play_of_its_own_flexion_axis() {
         let s = &clip.skeleton;
         let play = knee_side_play_deg(s);
         assert_eq!(play.len(), 4, "{}: {play:?}", path.display());
-        assert!(play.iter().all(|w| (10.0..40.0).contains(w)), "{}: game-rig knees {play:?}", path.display());
+        assert!(play.iter().all(|w| (9.0..=11.0).contains(w)), "{}: game-rig knees {play:?}", path.display());
         for (_, i) in hinge_dofs(s).iter().filter(|(name, _)| name.ends_with("_knee")) {
             let (lo, hi) = s.dof(*i).limits.unwrap_or_default();
             if (hi - lo).to_degrees() >= 100.0 {
@@ -416,7 +418,16 @@ fn a_knee_gets_the_sideways_play_of_its_own_flexion_axis() {
         .prioritized;
     for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
         let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
-        assert!(e.position_cm < 2.5, "{knee} {:.2} cm off on average", e.position_cm);
+        assert!(e.position_cm < 2.0, "{knee} {:.2} cm off on average", e.position_cm);
+    }
+    let Some(path) = shared("bvh/cmu_02_01_walk_ccrig.bvh") else { return };
+    let clip = read_bvh(&path, 0.01).unwrap_or_else(|e| panic!("{e}"));
+    let m = eval::evaluate(&clip, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .prioritized;
+    for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
+        let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
+        assert!(e.position_cm < 5.0, "walk: {knee} {:.2} cm off on average", e.position_cm);
     }
 }
 

@@ -95,25 +95,39 @@ pub fn map_humanoid_limits(skeleton: &mut Skeleton) -> Vec<String> {
 /// CMU 01_01 (3 runs of 5).
 const UNMATCHED_RANGE_DEG: f64 = 45.0;
 
-/// Added to what a hinge's oblique flexion axis puts into its other channels (see
-/// [`unmatched_range_rad`]), for the rig's own small departures from a pure hinge.
+/// The play, about neutral, of a hinge's other channels when the rig flexes it about one of its
+/// channels: the rig's own small departures from a pure hinge.
 const HINGE_MARGIN_DEG: f64 = 5.0;
 
+/// A rig channel within this of the humanoid's flexion axis (in the neutral pose) is taken for the
+/// rig's flexion axis: rigs authored with a flexion channel put it along the knee's axis, and what
+/// remains is the two conventions' difference, not an oblique flexion. The game rig's knee channels
+/// are 1 to 4 degrees off, the CMU skeleton's (frames aligned with the world, not the bones) 19 to 21.
+const HINGE_CHANNEL_DEG: f64 = 10.0;
+
 /// The range, about neutral, of a channel that none of the humanoid joint's axes matches. For a
-/// humanoid hinge (one rotation, the knee) it is what flexion about an axis oblique to the rig's
-/// nearest channel puts into the others: flexing by phi about an axis theta off a channel turns
-/// about the perpendicular by about phi sin(theta), so the knee's full range times the sine of
-/// the rig's obliquity, plus [`HINGE_MARGIN_DEG`], at most [`UNMATCHED_RANGE_DEG`]. The CMU
-/// skeleton's knees bend about an axis 19 to 21 degrees off their third channel (|cos| 0.946 and
-/// 0.934 in its neutral pose): 140 x sin 19 + 5 = 51, so they keep the 45. The game rig's are 4
-/// degrees off (|cos| 0.997): 140 x sin 4.2 + 5 = 15, where 45 let `six_point` fold the knee
-/// sideways by 29 degrees in place of 30 of flexion (`cmu_07_05_ccrig.bvh`, frame 40).
+/// humanoid hinge (one rotation, the knee) whose axis a rig channel matches within
+/// [`HINGE_CHANNEL_DEG`], that channel is the flexion and the others get [`HINGE_MARGIN_DEG`]. A
+/// rig whose flexion axis is oblique to its channels (theta off the nearest) needs what flexion
+/// about that axis puts into the others: flexing by phi turns about the perpendicular by about
+/// phi sin(theta), so the knee's full range times sin(theta) plus the margin, at most
+/// [`UNMATCHED_RANGE_DEG`]: the CMU skeleton's knees (|cos| 0.946 and 0.934, 140 x sin 19 + 5 = 51)
+/// keep 45. Other joints get [`UNMATCHED_RANGE_DEG`].
+///
+/// Measured with `six_point` on the 44 clips of the game-rig corpus (`primo eval --truth CLIP
+/// --units cm`): with 45 degrees there a knee folded sideways by 29 degrees in place of 30 of
+/// flexion (`cmu_07_05_ccrig.bvh`, frame 40), mean MPJPE 2.37 cm; with 140 x sin(theta) + 5 (15
+/// degrees on this rig) 1.58 cm, and the knees' side channels still went to their limits, the
+/// ankles turning the other way (the walk's knees 8 cm off); with 5 degrees 1.48 cm (the walk 1.77
+/// to 1.39 cm). The corpus's own knees hold less than 3 degrees there except on four dance clips.
 fn unmatched_range_rad(hinge: Option<(f64, f64)>) -> f64 {
     let wide = UNMATCHED_RANGE_DEG.to_radians();
+    let margin = HINGE_MARGIN_DEG.to_radians();
     match hinge {
+        Some((cos, _)) if cos.clamp(-1.0, 1.0).acos() <= HINGE_CHANNEL_DEG.to_radians() => margin,
         Some((cos, flexion_range_rad)) => {
             let sin = (1.0 - cos * cos).max(0.0).sqrt();
-            (flexion_range_rad * sin + HINGE_MARGIN_DEG.to_radians()).min(wide)
+            (flexion_range_rad * sin + margin).min(wide)
         }
         None => wide,
     }
@@ -246,8 +260,9 @@ const START_BEND_DEG: f64 = 15.0;
 /// channels (each with a range, [`unmatched_range_rad`]) that can be a sideways fold, which later
 /// frames keep. Started bent, the flexion channel is the one with a first-order effect, as a
 /// "preferred angle" does in DCC tools' IK chains. Measured with `six_point` on the 44 clips of
-/// the game-rig corpus (`primo eval --truth CLIP --units cm`, knees already limited to 15
-/// degrees sideways): mean MPJPE 1.61 to 1.58 cm, worst clip 3.22 to 2.60 cm. The default
+/// the game-rig corpus (`primo eval --truth CLIP --units cm`): with the knees' side channels at
+/// +-15 degrees, mean MPJPE 1.61 to 1.58 cm; at +-5, 1.485 to 1.481 cm (with 5 mm of noise,
+/// filtered, 1.78 to 1.77) and on the walk `cmu_02_01_walk_ccrig.bvh` 1.51 to 1.39. The default
 /// humanoid's hinges (given limits, one flexion channel at the knee) start straight.
 ///
 /// Only the joints marked in `moved` (by joint index) are bent: those a constraint's solve moves.
