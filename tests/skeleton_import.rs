@@ -409,25 +409,22 @@ fn a_knee_gets_the_sideways_play_of_its_own_flexion_axis() {
     let share = outside as f64 / samples as f64;
     eprintln!("knee side channels outside their ranges: {outside} of {samples} samples ({:.2} %)", 100.0 * share);
     assert!(share < 0.01, "{outside} of {samples} knee side-channel samples outside their ranges");
-    let walk = corpus.join("cmu_07_05_ccrig.bvh");
-    let clip = read_bvh(&walk, 0.01).unwrap_or_else(|e| panic!("{e}"));
-    let project = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let options = eval::EvalOptions { sensors: SIX.into(), ..Default::default() };
-    let m = eval::evaluate(&clip, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
-        .unwrap_or_else(|e| panic!("{e}"))
-        .prioritized;
-    for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
-        let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
-        assert!(e.position_cm < 2.0, "{knee} {:.2} cm off on average", e.position_cm);
-    }
-    let Some(path) = shared("bvh/cmu_02_01_walk_ccrig.bvh") else { return };
-    let clip = read_bvh(&path, 0.01).unwrap_or_else(|e| panic!("{e}"));
-    let m = eval::evaluate(&clip, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
-        .unwrap_or_else(|e| panic!("{e}"))
-        .prioritized;
-    for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
-        let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
-        assert!(e.position_cm < 5.0, "walk: {knee} {:.2} cm off on average", e.position_cm);
+    // six_point's mean knee error on a game-rig clip must stay under `limit_cm`.
+    let knees_within = |path: &Path, limit_cm: f64| {
+        let clip = read_bvh(path, 0.01).unwrap_or_else(|e| panic!("{e}"));
+        let project = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let options = eval::EvalOptions { sensors: SIX.into(), ..Default::default() };
+        let m = eval::evaluate(&clip, &project.join("scripts/six_point.rhai"), &[project.join("scripts")], &options)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .prioritized;
+        for knee in ["CC_Base_L_Calf", "CC_Base_R_Calf"] {
+            let e = m.per_joint.iter().find(|j| j.name == knee).unwrap_or_else(|| panic!("no {knee}"));
+            assert!(e.position_cm < limit_cm, "{}: {knee} {:.2} cm off on average", path.display(), e.position_cm);
+        }
+    };
+    knees_within(&corpus.join("cmu_07_05_ccrig.bvh"), 2.0);
+    if let Some(walk) = shared("bvh/cmu_02_01_walk_ccrig.bvh") {
+        knees_within(&walk, 5.0);
     }
 }
 
