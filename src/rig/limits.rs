@@ -250,9 +250,9 @@ const START_BEND_DEG: f64 = 15.0;
 
 /// Bends, in `posture` (a start for the solver, not an attraction target), each channel that the
 /// humanoid's ranges were mapped onto ([`LimitSource::Humanoid`]) and that sits on one end of its
-/// range, of a joint whose other rotation channels have the narrow ranges of a hinge that bends
-/// about one of its channels, [`START_BEND_DEG`] into the range: a knee straight in the neutral
-/// pose, on a rig that gives it three channels.
+/// range, of a joint whose other rotation channels have the play of a hinge that bends about one
+/// of its channels ([`HINGE_MARGIN_DEG`] either way), [`START_BEND_DEG`] into the range: a knee
+/// straight in the neutral pose, on a rig that gives it three channels.
 ///
 /// A straight hinge is a singular configuration: flexion about any axis across the bone changes
 /// the distance from hip to ankle only to second order, so the first step towards a nearer foot
@@ -273,33 +273,27 @@ pub fn bend_mapped_hinges(skeleton: &Skeleton, posture: &mut Posture, moved: &[b
         if !moved.get(j).copied().unwrap_or(false) {
             continue;
         }
-        let range = skeleton.dof_range(j);
-        // Only a hinge whose flexion is its one mapped channel: its other channels have the narrow
-        // ranges of a rig whose flexion axis matches a channel ([`unmatched_range_rad`]). Where the
-        // axis is oblique (the CMU skeleton's knees, 20 degrees off) or spread over free channels
-        // (elbows), that channel is not the flexion, and bending it sent the solve astray: six_point
-        // on CMU 01_01 with a 5 % smaller avatar, 2.99 against 4.54 cm, an upper arm turned over.
-        let narrow = UNMATCHED_RANGE_DEG.to_radians();
-        let rotations: Vec<usize> = range.clone().filter(|&i| skeleton.dof(i).kind == DofKind::Rotation).collect();
-        let side_channels_narrow = rotations.iter().filter(|&&i| !on_range_end(skeleton, posture, i)).all(|&i| {
-            skeleton.dof(i).limit_source == LimitSource::Humanoid
-                && skeleton.dof(i).limits.is_some_and(|(lo, hi)| hi - lo < 2.0 * narrow - 1e-9)
-        });
-        if rotations.len() < 2 || !side_channels_narrow {
-            continue;
-        }
-        for i in range {
-            let dof = skeleton.dof(i);
-            let (Some((lo, hi)), LimitSource::Humanoid) = (dof.limits, dof.limit_source) else { continue };
-            let Some(q) = posture.q.get_mut(i) else { continue };
-            if hi - lo <= bend {
-                continue;
-            }
-            if (*q - hi).abs() <= 1e-9 {
-                *q = hi - bend;
-            } else if (*q - lo).abs() <= 1e-9 {
-                *q = lo + bend;
-            }
+        // Only a knee that the mapping took for a hinge on one of its channels ([`unmatched_range_rad`]:
+        // its other channels got [`HINGE_MARGIN_DEG`]). Where the flexion axis is oblique to the
+        // channels (the CMU skeleton's knees, 20 degrees off) or spread over free ones (elbows),
+        // the channel on its limit is not the flexion, and bending it sent the solve astray:
+        // six_point on CMU 01_01 with a 5 % smaller avatar, 2.99 against 4.54 cm, an upper arm
+        // turned over.
+        let hinge_play = 2.0 * HINGE_MARGIN_DEG.to_radians() + 1e-9;
+        let rotations: Vec<usize> =
+            skeleton.dof_range(j).filter(|&i| skeleton.dof(i).kind == DofKind::Rotation).collect();
+        let (flexion, side): (Vec<usize>, Vec<usize>) =
+            rotations.iter().partition(|&&i| on_range_end(skeleton, posture, i));
+        let is_hinge = !side.is_empty()
+            && side.iter().all(|&i| {
+                skeleton.dof(i).limit_source == LimitSource::Humanoid
+                    && skeleton.dof(i).limits.is_some_and(|(lo, hi)| hi - lo <= hinge_play)
+            });
+        let ([i], true) = (flexion.as_slice(), is_hinge) else { continue };
+        let i = *i;
+        let Some((lo, hi)) = skeleton.dof(i).limits.filter(|(lo, hi)| hi - lo > bend) else { continue };
+        if let Some(q) = posture.q.get_mut(i) {
+            *q = if (*q - hi).abs() <= 1e-9 { hi - bend } else { lo + bend };
         }
     }
 }

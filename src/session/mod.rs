@@ -395,7 +395,7 @@ impl Session {
             &params,
             &mut self.report,
         );
-        let highest_met = highest_level(&self.report).is_none_or(|(met, _)| met);
+        let mut highest_met = highest_level(&self.report).is_none_or(|(met, _)| met);
         if offline && !highest_met && self.highest_met_last && self.frames > 0 && !cut {
             restart_from_neutral(
                 &mut self.solver,
@@ -405,8 +405,9 @@ impl Session {
                 (&mut self.report, &mut self.messages),
                 frame.index,
             );
+            highest_met = highest_level(&self.report).is_none_or(|(met, _)| met);
         }
-        self.highest_met_last = highest_level(&self.report).is_none_or(|(met, _)| met);
+        self.highest_met_last = highest_met;
         let t3 = Instant::now();
         self.summary.add(&self.report);
         let generation = self.recipe.generation();
@@ -658,12 +659,11 @@ fn restart_from_neutral(
 }
 
 /// Whether the highest level with an active task is within its tolerance (every task of it), and
-/// the root of the sum of its tasks' squared residuals; `None` without an active task.
+/// its residual as the report gives it; `None` without an active task.
 fn highest_level(report: &SolveReport) -> Option<(bool, f64)> {
-    let top = report.tasks.iter().filter(|t| t.active).map(|t| t.priority).min()?;
-    let level = report.tasks.iter().filter(|t| t.active && t.priority == top);
-    let met = level.clone().all(|t| t.within_tolerance);
-    Some((met, level.map(|t| t.residual * t.residual).sum::<f64>().sqrt()))
+    let top = report.levels.iter().find(|l| l.tasks > 0)?;
+    let met = report.tasks.iter().filter(|t| t.active && t.priority == top.priority).all(|t| t.within_tolerance);
+    Some((met, top.residual))
 }
 
 /// The prior's constraints for this frame, from the goals the recipe just set (a function of the
