@@ -187,16 +187,18 @@ fn suite_run(clip: usize, recipe: &str, frames: Option<usize>, scale: f64, basel
 }
 
 /// Each sparse recipe runs through the alias tables on both imported skeletons (31 and 101 joints),
-/// with no recipe error, and stays within the MPJPE measured for it (`primo accuracy`, full clips:
-/// vr_three_point 10.8 / 22.1 cm, six_point 2.6 / 2.4 cm, right_side 13.8 / 15.7 cm, with the
-/// derived neutral pose, helper locks and mapped limits; before them the game rig gave 54.9, 5.4 and
-/// 59.3 cm, because its zero pose is not a standing pose). The bounds leave about 20 % for solver
-/// changes, far below what a broken binding, a wrong alias or a lost neutral pose gives. The top
-/// level holds on every frame.
+/// with no recipe error, and stays within the MPJPE measured for it on the whole walk (`primo eval`:
+/// vr_three_point 11.2 cm, six_point 1.25 cm, right_side 15.3 cm, with the derived neutral pose,
+/// helper locks, mapped limits and the upright floor root; before them the game rig gave 54.9, 5.4
+/// and 59.3 cm, because its zero pose is not a standing pose, and with a free floor root
+/// vr_three_point gave 21.7 cm). The bounds leave about 20 % for solver changes, far below what a
+/// broken binding, a wrong alias, a lost neutral pose or a tilting floor root gives; the walk's
+/// vr_three_point bound is also below the 16 cm that the skeletons issue asks of it. The top level
+/// holds on every frame.
 #[test]
 fn sparse_recipes_on_both_cmu_clips() {
     // (recipe, bound on cmu_01_01's first 240 frames, bound on the whole walk)
-    let cases = [("vr_three_point.rhai", 14.0, 27.0), ("six_point.rhai", 4.0, 3.0), ("right_side.rhai", 32.0, 19.0)];
+    let cases = [("vr_three_point.rhai", 14.0, 14.0), ("six_point.rhai", 4.0, 1.6), ("right_side.rhai", 32.0, 19.0)];
     for (clip, frames) in [(0, Some(240)), (1, None)] {
         for (recipe, bound_01, bound_02) in cases {
             let Some(r) = suite_run(clip, recipe, frames, 1.0, false) else { return };

@@ -481,3 +481,72 @@ fn recipes_lock_and_unlock_joints() {
         .unwrap_err();
     assert!(e.to_string().contains("l_elbw"), "{e}");
 }
+
+/// The game rig's walk has a floor-level reference root (`RL_BoneRoot`, the pelvis 1.05 m above it)
+/// that the capture never tilts. Solved as a free ball joint it leaned the body about a point on the
+/// floor: vr_three_point 21.7 cm MPJPE (its feet 0.9 m off on `cmu_02_02`), six_point left it 9
+/// degrees tilted and 15 cm off. Held upright, it turns and moves with the body on every frame,
+/// and `unlock` on it frees its tilt again.
+#[test]
+fn a_floor_level_root_turns_and_moves_but_never_tilts() {
+    let Some(path) = shared("bvh/cmu_02_01_walk_ccrig.bvh") else { return };
+    let clip = read_bvh(&path, 0.01).unwrap_or_else(|e| panic!("{e}"));
+    let mut named = clip.skeleton.clone();
+    apply_builtin_aliases(&mut named);
+    let floor = primo::rig::floor_root::floor_root(&named).expect("RL_BoneRoot is a floor-level root");
+    assert_eq!(named.joint(floor.joint).name, "RL_BoneRoot");
+    let axis_local = named.dof(floor.heading_dof).axis;
+    let up = primo::rig::guess_up_axis(&named, &clip.postures[0]).vector();
+    let tilt_deg = |p: &Posture| {
+        let fk = positions(&named, &p.q);
+        let axis = fk.world_from_joint[floor.joint].quat() * axis_local;
+        axis.cross(up).length().clamp(0.0, 1.0).asin().to_degrees()
+    };
+    let truth_tilt = clip.postures.iter().map(&tilt_deg).fold(0.0, f64::max);
+    assert!(truth_tilt < 1e-3, "the capture tilts its floor root by {truth_tilt} degrees");
+    for (recipe, sensors) in [("six_point.rhai", SIX), ("vr_three_point.rhai", THREE)] {
+        let solved = solve_clip(&clip, recipe, sensors, usize::MAX);
+        let tilt = solved.iter().map(&tilt_deg).fold(0.0, f64::max);
+        let first = positions(&named, &solved[0].q);
+        let (mut walked_m, mut turned_deg) = (0.0f64, 0.0f64);
+        for p in &solved {
+            let fk = positions(&named, &p.q);
+            walked_m = walked_m.max((fk.joint_position(floor.joint) - first.joint_position(floor.joint)).length());
+            let turn =
+                fk.world_from_joint[floor.joint].quat().angle_between(first.world_from_joint[floor.joint].quat());
+            turned_deg = turned_deg.max(turn.to_degrees());
+        }
+        eprintln!(
+            "{recipe}: floor root tilted at most {tilt:.2e} degrees, walked {walked_m:.2} m, turned {turned_deg:.1}"
+        );
+        assert!(tilt < 1e-5, "{recipe}: the floor root tilted by {tilt} degrees");
+        assert!(walked_m > 1.0, "{recipe}: the floor root stayed behind ({walked_m} m)");
+        assert!(turned_deg > 1.0, "{recipe}: the floor root never turned");
+    }
+    // unlock(root) hands the tilt back to the solver: six_point's pelvis tracker then tilts it.
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/six_point.rhai"))
+        .expect("six_point.rhai");
+    let dir = std::env::temp_dir().join(format!("primo_floor_root_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let unlocked = dir.join("six_point_unlocked.rhai");
+    std::fs::write(&unlocked, format!("unlock(\"RL_BoneRoot\");\n{text}")).expect("write");
+    let options = eval::EvalOptions { sensors: SIX.into(), frames: Some(40), ..eval::EvalOptions::default() };
+    let scripts = [Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts")];
+    let held = eval::evaluate(
+        &clip,
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/six_point.rhai"),
+        &scripts,
+        &options,
+    )
+    .expect("held");
+    let free = eval::evaluate(&clip, &unlocked, &scripts, &options).expect("unlocked");
+    let _ = std::fs::remove_dir_all(&dir);
+    let root_error = |m: &eval::Metrics| m.per_joint.iter().find(|j| j.name == "RL_BoneRoot").map(|j| j.position_cm);
+    eprintln!(
+        "six_point, 40 frames: RL_BoneRoot {:?} cm off held, {:?} cm unlocked",
+        root_error(&held.prioritized),
+        root_error(&free.prioritized)
+    );
+    assert!(root_error(&held.prioritized).expect("root row") < 0.1);
+    assert!(root_error(&free.prioritized).expect("root row") > 1.0);
+}

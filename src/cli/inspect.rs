@@ -143,6 +143,19 @@ fn print_skeleton(s: &Skeleton) {
         let why = helpers::helper_reason(&named, j).unwrap_or_else(|| "given by the file".into());
         println!("    {:<28} {why}", s.joint(j).name);
     }
+    if let Some(f) = crate::rig::floor_root::floor_root(&named) {
+        let dof_name = |i: usize| format!("R{}", axis_name(s.dof(i).axis));
+        println!(
+            "  floor-level root: {} (the pelvis {:.2} m above it) turns about {} and moves; {} and {} are held, so it \
+             never tilts (a recipe's unlock({}) frees them)",
+            s.joint(f.joint).name,
+            floor_pelvis_height_m(&named, f.joint),
+            dof_name(f.heading_dof),
+            dof_name(f.tilt_dofs[0]),
+            dof_name(f.tilt_dofs[1]),
+            s.joint(f.joint).name
+        );
+    }
     let mut counts = [0usize; 4];
     for d in 0..s.dof_count() {
         let dof = s.dof(d);
@@ -158,6 +171,14 @@ fn print_skeleton(s: &Skeleton) {
         "  limits: {} dofs from the file, {} from ASF limits, {} mapped from the humanoid, {} none",
         counts[0], counts[1], counts[2], counts[3]
     );
+}
+
+/// How far the H-Anim pelvis lies from `root` in the neutral pose, metres.
+fn floor_pelvis_height_m(s: &Skeleton, root: usize) -> f64 {
+    let Some(pelvis) = s.joint_index("humanoid_root") else { return 0.0 };
+    let mut fk = crate::kinematics::FkBuffer::new(s);
+    crate::kinematics::forward_kinematics(s, &crate::posture::Posture { q: s.neutral() }, &mut fk);
+    fk.joint_position(pelvis).distance(fk.joint_position(root))
 }
 
 /// The recipes' H-Anim names on this skeleton: which joint answers to each and by which rule, what

@@ -8,8 +8,9 @@
 //!   formats that carry none.
 //! - [`neutral`]: the neutral standing pose ([`neutral::apply_import_policy`] runs the whole policy),
 //!   [`helpers`]: helper bones locked by default, [`limits`]: the humanoid's ranges mapped through the
-//!   neutral pose.
+//!   neutral pose, [`floor_root`]: a floor-level reference bone above the pelvis, kept upright.
 
+pub mod floor_root;
 pub mod helpers;
 pub mod limits;
 pub mod neutral;

@@ -264,7 +264,8 @@ impl Session {
     }
 
     /// Locked joints (the skeleton's defaults, then the recipe's `lock`/`unlock`) leave the solver's
-    /// scope and are set to their neutral values.
+    /// scope and are set to their neutral values; a floor-level reference root keeps its tilt (see
+    /// [`crate::rig::floor_root`]) unless the recipe calls `unlock` on it.
     /// Fingers and toes are locked by default because nothing senses them; a constraint whose
     /// effector is one, or lies below one, senses it, so the digits of its chain are freed (before
     /// the recipe's own `lock`, which wins).
@@ -285,6 +286,14 @@ impl Session {
             }
         }
         self.locked.clone_from(&locked);
+        // A floor-level reference root keeps upright unless the recipe unlocks it (or locks it whole).
+        let root = self.skeleton.root();
+        let root_unlocked = overrides.iter().any(|&(j, l)| j == root && !l);
+        let held = match crate::rig::floor_root::floor_root(&self.skeleton) {
+            Some(f) if !root_unlocked && !locked[root] => f.tilt_dofs.to_vec(),
+            _ => Vec::new(),
+        };
+        self.solver.set_held_dofs(held);
         if !locked.iter().any(|&l| l) {
             self.solver.set_scope(None);
             return;

@@ -194,6 +194,8 @@ pub struct Solver {
     in_ball: Vec<bool>,
     scope: Vec<bool>,
     scope_request: Option<Vec<usize>>,
+    /// Dofs (posture indices) out of scope even where their joint is in it (see [`Solver::set_held_dofs`]).
+    held: Vec<usize>,
     lo: Vec<f64>,
     hi: Vec<f64>,
     dq: Vec<f64>,
@@ -257,6 +259,17 @@ impl Solver {
         self.order_revision = None;
     }
 
+    /// Holds single dofs (posture indices) where they are while their joints stay in scope: the
+    /// session's floor-level reference root keeps its heading and translation but not its tilt (see
+    /// [`crate::rig::floor_root`]). On a ball joint a held dof is an increment about that dof's axis
+    /// (in the joint's frame) that the solver never makes, not an Euler channel kept constant.
+    pub fn set_held_dofs(&mut self, dofs: Vec<usize>) {
+        if dofs != self.held {
+            self.held = dofs;
+            self.order_revision = None;
+        }
+    }
+
     /// The forward kinematics of the last evaluated posture.
     pub fn fk(&self) -> Option<&FkBuffer> {
         self.fk.0.as_ref()
@@ -295,6 +308,11 @@ impl Solver {
                         }
                     }
                 }
+            }
+        }
+        for &i in &self.held {
+            if let Some(slot) = self.scope.get_mut(i) {
+                *slot = false;
             }
         }
         let (lo, hi) = skeleton.limits();
