@@ -550,3 +550,57 @@ fn a_floor_level_root_turns_and_moves_but_never_tilts() {
     assert!(root_error(&held.prioritized).expect("root row") < 0.1);
     assert!(root_error(&free.prioritized).expect("root row") > 1.0);
 }
+
+/// `Solver::set_held_dofs` on a synthetic floor-level root: a head goal 30 cm forward of a body
+/// standing 1.6 m tall needs the body to lean. With the root's tilt increments held (what the
+/// session does for such a root) the lean goes into the hips and the root keeps its rotation axis
+/// along the world's up; without the hold the same solve tilts the root as well.
+#[test]
+fn held_dofs_keep_a_floor_root_upright_in_the_solver() {
+    use primo::solver::{Solver, SolverParams};
+    use primo::tasks::{Task, TaskKind, TaskSet};
+    let mut root = Dof::free_root();
+    root.truncate(3);
+    root.extend(zyx());
+    let z = |l: f64| DVec3::new(0.0, 0.0, l);
+    let rig = Skeleton::with_name(
+        "floor",
+        primo::skeleton::UpAxis::Z,
+        vec![
+            JointSpec::root("reference").with_dofs(root),
+            JointSpec::child("hips", "reference", z(1.0)).with_dofs(zyx()).with_aliases(&["humanoid_root"]),
+            JointSpec::child("head", "hips", z(0.6)).with_dofs(zyx()),
+            JointSpec::child("head_tip", "head", z(0.1)),
+        ],
+    )
+    .expect("valid rig");
+    let floor = primo::rig::floor_root::floor_root(&rig).expect("a floor-level root");
+    assert_eq!(floor.tilt_dofs, [4, 5], "the Y and X increments tilt it; Z, along the bone, turns it");
+    let head = rig.joint_index("head").unwrap_or(0);
+    let solve = |held: Vec<usize>| -> Posture {
+        let mut tasks = TaskSet::new();
+        tasks.insert(Task::new(TaskKind::position(head, DVec3::ZERO, DVec3::new(0.0, 0.3, 1.55))).with_tolerance(1e-6));
+        let mut posture = Posture::neutral(&rig);
+        let mut solver = Solver::new();
+        solver.set_held_dofs(held);
+        let report = solver.solve(
+            &rig,
+            &mut tasks,
+            &mut posture,
+            &SolverParams { max_iterations: 100, ..SolverParams::default() },
+        );
+        let fk = positions(&rig, &posture.q);
+        let reached = fk.joint_position(head).distance(DVec3::new(0.0, 0.3, 1.55));
+        assert!(reached < 1e-4, "the head is {reached} m from its goal ({:?})", report.status);
+        posture
+    };
+    let tilt_deg = |p: &Posture| {
+        let fk = positions(&rig, &p.q);
+        (fk.world_from_joint[floor.joint].quat() * DVec3::Z).angle_between(DVec3::Z).to_degrees()
+    };
+    let held = solve(floor.tilt_dofs.to_vec());
+    let free = solve(Vec::new());
+    eprintln!("root tilt: {:.2e} degrees held, {:.2} free", tilt_deg(&held), tilt_deg(&free));
+    assert!(tilt_deg(&held) < 1e-9, "the held root tilted {} degrees", tilt_deg(&held));
+    assert!(tilt_deg(&free) > 1.0, "without the hold the root tilts: {} degrees", tilt_deg(&free));
+}
