@@ -13,7 +13,7 @@
 
 use crate::kinematics::{ball, forward_kinematics, FkBuffer};
 use crate::posture::Posture;
-use crate::skeleton::Skeleton;
+use crate::skeleton::{DofKind, Skeleton};
 
 /// Shortest pelvis offset from the root, in metres, that makes the root a floor-level reference
 /// bone (the neutral pose's rule, see [`super::neutral::derive_neutral`]); a root a few centimetres
@@ -38,9 +38,10 @@ pub struct FloorRoot {
 /// The skeleton's floor-level reference root, when it has one: a root with three orthogonal,
 /// unlimited rotation dofs (a ball joint, solved in local increments) whose H-Anim pelvis
 /// (`humanoid_root`) is a separate joint at least [`REFERENCE_BONE_MIN_M`] away, with one rotation
-/// axis within 2 degrees of the bone to the pelvis. `None` for the default humanoid (its root is the
-/// pelvis), for a CMU skeleton (likewise) and for a root that could not turn about the vertical
-/// without tilting.
+/// axis within 2 degrees of the bone to the pelvis, and three rotation dofs on the pelvis or a
+/// joint between it and the root to tilt the pelvis instead. `None` for the default humanoid (its
+/// root is the pelvis), for a CMU skeleton (likewise), for a root that could not turn about the
+/// vertical without tilting and for a pelvis that only its root can tilt.
 ///
 /// The axes are those of the root's increments, `R_new = R exp(w)`: in the root's own frame, so
 /// the heading axis stays along the world's up as long as the root starts upright (the session's
@@ -68,11 +69,33 @@ pub struct FloorRoot {
 /// assert_eq!(found.heading_dof, 3); // the Z rotation: Z is along the bone to the hips
 /// assert_eq!(found.tilt_dofs, [4, 5]);
 /// assert!(floor_root(&primo::rig::limits::default_humanoid().unwrap()).is_none());
+///
+/// // Hips without rotations of their own: only the root can tilt the pelvis, so it stays free.
+/// let stiff = Skeleton::with_name(
+///     "stiff",
+///     UpAxis::Z,
+///     vec![
+///         JointSpec::root("reference").with_dofs(rig.joint(0).dofs.clone()),
+///         JointSpec::child("hips", "reference", DVec3::new(0.0, 0.0, 1.0)).with_aliases(&["humanoid_root"]),
+///     ],
+/// )
+/// .unwrap();
+/// assert!(floor_root(&stiff).is_none());
 /// ```
 pub fn floor_root(skeleton: &Skeleton) -> Option<FloorRoot> {
     let root = skeleton.root();
     let pelvis = skeleton.joint_index("humanoid_root")?;
     if pelvis == root || !skeleton.is_ancestor_or_self(root, pelvis) {
+        return None;
+    }
+    // Something below the root must be able to tilt the pelvis in its place.
+    let mut joint = Some(pelvis);
+    let mut tilts_below = false;
+    while let Some(j) = joint.filter(|&j| j != root) {
+        tilts_below |= skeleton.joint(j).dofs.iter().filter(|d| d.kind == DofKind::Rotation).count() >= 3;
+        joint = skeleton.joint(j).parent;
+    }
+    if !tilts_below {
         return None;
     }
     let first = ball::ball_first_dof(skeleton.joint(root))?;
