@@ -453,6 +453,9 @@ fn frame_fields_orientation_and_aliases() {
             if frame.index == 1 {
                 log(frame.index, frame.time, frame.has("lfinger"), frame.has("NOPE"), frame.sensor("lfinger"));
                 log(frame.orientation("HEAD"), frame.sensor("NOPE") == ());
+                let v = frame.sensor("lfinger");
+                let q = frame.orientation("HEAD");
+                log(v == (), v != (), () == v, () != v, q == (), q != (), () == q, () != q);
             }
         }
     "#;
@@ -464,6 +467,9 @@ fn frame_fields_orientation_and_aliases() {
           if frame.index == 1 then
             primo.log(frame.index, frame.time, frame.has("lfinger"), frame:has("NOPE"), frame.sensor("lfinger"))
             primo.log(frame:orientation("HEAD"), frame.sensor("NOPE") == nil)
+            local v = frame.sensor("lfinger")
+            local q = frame:orientation("HEAD")
+            primo.log(v == nil, v ~= nil, nil == v, nil ~= v, q == nil, q ~= nil, nil == q, nil ~= q)
           end
         end
     "#;
@@ -471,6 +477,8 @@ fn frame_fields_orientation_and_aliases() {
     assert_eq!(r.logs[0], "1 0.01 true false vec3(-0.3, 0.2, 0)");
     let q = DQuat::from_rotation_z(0.3);
     assert_eq!(r.logs[1], format!("quat({}, {}, {}, {}) true", q.w, q.x, q.y, q.z));
+    // A present sensor's vec3 or quat compares unequal to unit (nil in Lua), either way round.
+    assert_eq!(r.logs[2], "false true false true false true false true");
     assert_eq!(r.recipe.declared_devices(), ["replay:walk.c3d".to_string()]);
     assert_eq!(r.recipe.sensor_aliases(), [("lfinger".to_string(), "LFIN".to_string())]);
     let TaskKind::Orientation { goal, .. } = task(&r, "head").kind else { panic!() };

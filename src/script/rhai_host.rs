@@ -548,6 +548,19 @@ fn register_types(engine: &mut Engine, _host: &SharedHost) {
         .register_fn("!=", |a: DQuat, b: DQuat| a != b)
         .register_fn("==", |a: Handle, b: Handle| a == b)
         .register_fn("!=", |a: Handle, b: Handle| a != b);
+    // `frame.sensor(name) == ()` is how a recipe asks whether a sensor is there. Rhai answers a
+    // comparison of two different types with `false` (`true` for `!=`) only after its search for an
+    // operator fails, which cost 1.2 us per test in the clarinet's callback; these give the same
+    // answers directly.
+    engine
+        .register_fn("==", |_: DVec3, _: ()| false)
+        .register_fn("!=", |_: DVec3, _: ()| true)
+        .register_fn("==", |_: (), _: DVec3| false)
+        .register_fn("!=", |_: (), _: DVec3| true)
+        .register_fn("==", |_: DQuat, _: ()| false)
+        .register_fn("!=", |_: DQuat, _: ()| true)
+        .register_fn("==", |_: (), _: DQuat| false)
+        .register_fn("!=", |_: (), _: DQuat| true);
     engine
         .register_fn("to_string", |v: &mut DVec3| fmt_vec3(*v))
         .register_fn("to_debug", |v: &mut DVec3| fmt_vec3(*v))
