@@ -551,7 +551,7 @@ fn a_floor_level_root_turns_and_moves_but_never_tilts() {
     assert!(root_error(&free.prioritized).expect("root row") > 1.0);
 }
 
-/// `Solver::set_held_dofs` on a synthetic floor-level root: a head goal 30 cm forward of a body
+/// `Solver::set_scope` holding two dofs of a synthetic floor-level root: a head goal 30 cm forward of a body
 /// standing 1.6 m tall needs the body to lean. With the root's tilt increments held (what the
 /// session does for such a root) the lean goes into the hips and the root keeps its rotation axis
 /// along the world's up; without the hold the same solve tilts the root as well.
@@ -582,7 +582,7 @@ fn held_dofs_keep_a_floor_root_upright_in_the_solver() {
         tasks.insert(Task::new(TaskKind::position(head, DVec3::ZERO, DVec3::new(0.0, 0.3, 1.55))).with_tolerance(1e-6));
         let mut posture = Posture::neutral(&rig);
         let mut solver = Solver::new();
-        solver.set_held_dofs(held);
+        solver.set_scope(Some((0..rig.dof_count()).filter(|i| !held.contains(i)).collect()));
         let report = solver.solve(
             &rig,
             &mut tasks,

@@ -149,7 +149,7 @@ fn print_skeleton(s: &Skeleton) {
             "  floor-level root: {} (the pelvis {:.2} m above it) turns about {} and moves; {} and {} are held, so it \
              never tilts (a recipe's unlock({}) frees them)",
             s.joint(f.joint).name,
-            floor_pelvis_height_m(&named, f.joint),
+            f.reference_bone_m,
             dof_name(f.heading_dof),
             dof_name(f.tilt_dofs[0]),
             dof_name(f.tilt_dofs[1]),
@@ -171,14 +171,6 @@ fn print_skeleton(s: &Skeleton) {
         "  limits: {} dofs from the file, {} from ASF limits, {} mapped from the humanoid, {} none",
         counts[0], counts[1], counts[2], counts[3]
     );
-}
-
-/// How far the H-Anim pelvis lies from `root` in the neutral pose, metres.
-fn floor_pelvis_height_m(s: &Skeleton, root: usize) -> f64 {
-    let Some(pelvis) = s.joint_index("humanoid_root") else { return 0.0 };
-    let mut fk = crate::kinematics::FkBuffer::new(s);
-    crate::kinematics::forward_kinematics(s, &crate::posture::Posture { q: s.neutral() }, &mut fk);
-    fk.joint_position(pelvis).distance(fk.joint_position(root))
 }
 
 /// The recipes' H-Anim names on this skeleton: which joint answers to each and by which rule, what

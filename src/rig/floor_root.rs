@@ -25,7 +25,7 @@ pub const REFERENCE_BONE_MIN_M: f64 = 0.1;
 const HEADING_AXIS_MAX_DEG: f64 = 2.0;
 
 /// The floor-level reference root of a skeleton and the dofs that tilt it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FloorRoot {
     /// The root joint.
     pub joint: usize,
@@ -33,6 +33,8 @@ pub struct FloorRoot {
     pub heading_dof: usize,
     /// Posture indices of the other two rotation dofs, whose increments would tilt it.
     pub tilt_dofs: [usize; 2],
+    /// Length of the bone from the root to the pelvis in the neutral pose, metres.
+    pub reference_bone_m: f64,
 }
 
 /// The skeleton's floor-level reference root, when it has one: a root with three orthogonal,
@@ -106,7 +108,7 @@ pub fn floor_root(skeleton: &Skeleton) -> Option<FloorRoot> {
     let mut fk = FkBuffer::new(skeleton);
     forward_kinematics(skeleton, &Posture { q }, &mut fk);
     let bone_world = fk.joint_position(pelvis) - fk.joint_position(root);
-    if bone_world.length() < REFERENCE_BONE_MIN_M {
+    if bone_world.length() <= REFERENCE_BONE_MIN_M {
         return None;
     }
     let bone = (fk.world_from_joint[root].quat().inverse() * bone_world).normalize();
@@ -115,5 +117,10 @@ pub fn floor_root(skeleton: &Skeleton) -> Option<FloorRoot> {
     let k = (0..3).find(|&k| axes[k].dot(bone).abs() >= min_cos)?;
     let start = skeleton.dof_start(root) + first;
     let mut tilt = (0..3).filter(|&i| i != k).map(|i| start + i);
-    Some(FloorRoot { joint: root, heading_dof: start + k, tilt_dofs: [tilt.next()?, tilt.next()?] })
+    Some(FloorRoot {
+        joint: root,
+        heading_dof: start + k,
+        tilt_dofs: [tilt.next()?, tilt.next()?],
+        reference_bone_m: bone_world.length(),
+    })
 }

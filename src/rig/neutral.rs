@@ -175,7 +175,7 @@ pub fn derive_neutral(skeleton: &Skeleton, first: Option<&Posture>) -> (Vec<f64>
     };
     let pelvis = skeleton.joint_index("humanoid_root").unwrap_or(root);
     let reference_bone = fk.joint_position(pelvis) - fk.joint_position(root);
-    let floor_root = pelvis != root && reference_bone.length() > 0.1;
+    let floor_root = pelvis != root && reference_bone.length() > super::floor_root::REFERENCE_BONE_MIN_M;
     let (axis, positive) = nearest_axis(if floor_root { reference_bone } else { up0 });
     let up = if positive { axis.vector() } else { -axis.vector() };
     let mut posture = Posture { q };

@@ -552,15 +552,15 @@ fn register_types(engine: &mut Engine, _host: &SharedHost) {
     // comparison of two different types with `false` (`true` for `!=`) only after its search for an
     // operator fails, which cost 1.2 us per test in the clarinet's callback; these give the same
     // answers directly.
-    engine
-        .register_fn("==", |_: DVec3, _: ()| false)
-        .register_fn("!=", |_: DVec3, _: ()| true)
-        .register_fn("==", |_: (), _: DVec3| false)
-        .register_fn("!=", |_: (), _: DVec3| true)
-        .register_fn("==", |_: DQuat, _: ()| false)
-        .register_fn("!=", |_: DQuat, _: ()| true)
-        .register_fn("==", |_: (), _: DQuat| false)
-        .register_fn("!=", |_: (), _: DQuat| true);
+    fn unit_comparisons<T: rhai::Variant + Clone>(engine: &mut Engine) {
+        engine
+            .register_fn("==", |_: T, _: ()| false)
+            .register_fn("!=", |_: T, _: ()| true)
+            .register_fn("==", |_: (), _: T| false)
+            .register_fn("!=", |_: (), _: T| true);
+    }
+    unit_comparisons::<DVec3>(engine);
+    unit_comparisons::<DQuat>(engine);
     engine
         .register_fn("to_string", |v: &mut DVec3| fmt_vec3(*v))
         .register_fn("to_debug", |v: &mut DVec3| fmt_vec3(*v))

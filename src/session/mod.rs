@@ -293,23 +293,21 @@ impl Session {
             Some(f) if !root_unlocked && !locked[root] => f.tilt_dofs.to_vec(),
             _ => Vec::new(),
         };
-        self.solver.set_held_dofs(held);
-        if !locked.iter().any(|&l| l) {
+        if held.is_empty() && !locked.iter().any(|&l| l) {
             self.solver.set_scope(None);
             return;
         }
         let mut free = Vec::new();
         for (j, &l) in locked.iter().enumerate() {
-            if l {
+            let dofs = self.skeleton.dof_range(j);
+            if !l {
+                free.extend(dofs.filter(|i| !held.contains(i)));
+            } else if j != root {
                 // (a locked root keeps where the session put it: its neutral is not aligned with the
                 // world's up axis)
-                if j != self.skeleton.root() {
-                    for i in self.skeleton.dof_range(j) {
-                        self.posture.q[i] = self.skeleton.dof(i).neutral;
-                    }
+                for i in dofs {
+                    self.posture.q[i] = self.skeleton.dof(i).neutral;
                 }
-            } else {
-                free.push(j);
             }
         }
         self.solver.set_scope(Some(free));

@@ -193,9 +193,8 @@ pub struct Solver {
     /// `in_ball[i]`: dof `i` is a rotation of a ball joint.
     in_ball: Vec<bool>,
     scope: Vec<bool>,
+    /// The dofs (posture indices) [`Solver::set_scope`] asked for; `None`: all.
     scope_request: Option<Vec<usize>>,
-    /// Dofs (posture indices) out of scope even where their joint is in it (see [`Solver::set_held_dofs`]).
-    held: Vec<usize>,
     lo: Vec<f64>,
     hi: Vec<f64>,
     dq: Vec<f64>,
@@ -252,20 +251,15 @@ impl Solver {
         Self::default()
     }
 
-    /// Limits the joints the whole solver may move (the paper's IK action on a reduced scope: an arm,
-    /// a leg, the back). `None` moves the whole body.
-    pub fn set_scope(&mut self, joints: Option<Vec<usize>>) {
-        self.scope_request = joints;
-        self.order_revision = None;
-    }
-
-    /// Holds single dofs (posture indices) where they are while their joints stay in scope: the
-    /// session's floor-level reference root keeps its heading and translation but not its tilt (see
-    /// [`crate::rig::floor_root`]). On a ball joint a held dof is an increment about that dof's axis
-    /// (in the joint's frame) that the solver never makes, not an Euler channel kept constant.
-    pub fn set_held_dofs(&mut self, dofs: Vec<usize>) {
-        if dofs != self.held {
-            self.held = dofs;
+    /// Limits the degrees of freedom (posture indices) the whole solver may move: the paper's IK
+    /// action on a reduced scope (an arm, a leg, the back), the session's locked joints left out,
+    /// and single dofs held while their joint moves (a floor-level reference root keeps its heading
+    /// and translation but not its tilt, see [`crate::rig::floor_root`]). On a ball joint a dof
+    /// out of scope is an increment about that dof's axis (in the joint's frame) that the solver
+    /// never makes, not an Euler channel kept constant. `None` moves every dof.
+    pub fn set_scope(&mut self, dofs: Option<Vec<usize>>) {
+        if dofs != self.scope_request {
+            self.scope_request = dofs;
             self.order_revision = None;
         }
     }
@@ -299,20 +293,11 @@ impl Solver {
         self.scope.clear();
         match &self.scope_request {
             None => self.scope.resize(n, true),
-            Some(joints) => {
+            Some(dofs) => {
                 self.scope.resize(n, false);
-                for &j in joints {
-                    if j < skeleton.joint_count() {
-                        for i in skeleton.dof_range(j) {
-                            self.scope[i] = true;
-                        }
-                    }
+                for &i in dofs.iter().filter(|&&i| i < n) {
+                    self.scope[i] = true;
                 }
-            }
-        }
-        for &i in &self.held {
-            if let Some(slot) = self.scope.get_mut(i) {
-                *slot = false;
             }
         }
         let (lo, hi) = skeleton.limits();
