@@ -1,6 +1,8 @@
-//! Criterion benchmarks of one recipe callback frame (`cargo bench --bench callbacks`): the bundled
-//! clarinet recipe in Rhai and in Lua on the bundled sample, `Recipe::on_frame` as the session calls
-//! it (sensor events, `on_frame`, the queued commands applied to the task set, sensor bindings).
+//! Criterion benchmarks of one recipe frame (`cargo bench --bench callbacks`): the bundled clarinet
+//! recipe in Rhai and in Lua on the bundled sample, `Recipe::on_frame` as the session calls it
+//! (sensor events, `on_frame`, the queued commands applied to the task set, sensor bindings and goal
+//! expressions). `clarinet.*` declares its hand and head goals as expressions, which primo
+//! evaluates; `clarinet_callback.*` computes the same goals in an `on_frame` callback.
 //! Frames cycle through the recording, so the figure includes occlusions as the main job sees them;
 //! criterion's warm-up makes it the warm-cache cost. The `/time_budget` variants run with a time
 //! budget per callback (as an online session sets it), which adds reading the clock every few
@@ -64,7 +66,7 @@ fn clarinet(c: &mut Criterion, recipe_file: &str, time_budget: Option<Duration>)
 fn callbacks(c: &mut Criterion) {
     // Half the frame period of a 1 kHz device: never reached by these recipes, only checked.
     let half_ms = Some(Duration::from_micros(500));
-    for file in ["clarinet.rhai", "clarinet.lua"] {
+    for file in ["clarinet.rhai", "clarinet.lua", "clarinet_callback.rhai", "clarinet_callback.lua"] {
         clarinet(c, file, None);
         clarinet(c, file, half_ms);
     }

@@ -1,5 +1,5 @@
 -- The clarinet case study of Peinado et al., "Towards Configurable Motion Capture with Prioritized
--- Inverse Kinematics", in Lua: the same constraints, ranking and per-frame goals as clarinet.rhai
+-- Inverse Kinematics", in Lua: the same constraints, ranking and goal expressions as clarinet.rhai
 -- (read that file for the explanation of each choice); both produce the same postures bit for bit.
 
 local feet = require("lib/feet")
@@ -8,10 +8,21 @@ local p = primo
 -- 1. Feet.
 feet.fix_feet(1)
 
--- 2. Hands on the instrument and head orientation (goals from on_frame).
-p.position("l_wrist", { name = "lhand", priority = 2, goal_ramp = 0.2 })
-p.position("r_wrist", { name = "rhand", priority = 2, goal_ramp = 0.2 })
-p.orientation("skullbase", { name = "head_orientation", priority = 2, tolerance = 0.01, goal_ramp = 0.2 })
+-- 2. Hands on the instrument and head orientation: goal expressions over the instrument's two
+--    markers, evaluated by primo every frame (clarinet_callback.lua computes them in on_frame).
+local top = p.sensor("CLAR_TOP")
+local bell = p.sensor("CLAR_BELL")
+local d = bell - top
+local yaw = math.atan(-d.x, d.y)
+local turn = p.quat_axis_angle(p.vec3(0.0, 0.0, 1.0), yaw)
+local lhand = top + d * 0.30 + p.rotate(turn, p.vec3(-0.045, -0.05, 0.0))
+local rhand = top + d * 0.58 + p.rotate(turn, p.vec3(0.045, -0.05, 0.0))
+local tilt = math.atan(math.sqrt(d.x * d.x + d.y * d.y), -d.z)
+local pitch_down = p.rad(70.0) - tilt
+local head = turn * p.quat_axis_angle(p.vec3(1.0, 0.0, 0.0), -pitch_down)
+p.position("l_wrist", { name = "lhand", priority = 2, goal = lhand, goal_ramp = 0.2 })
+p.position("r_wrist", { name = "rhand", priority = 2, goal = rhand, goal_ramp = 0.2 })
+p.orientation("skullbase", { name = "head_orientation", priority = 2, tolerance = 0.01, goal = head, goal_ramp = 0.2 })
 
 -- 3. Balance.
 local support = { "l_heel", "r_heel", "l_toe_tip", "r_toe_tip" }
@@ -45,22 +56,6 @@ if humanoid then
   }, 0.05)
 else
   p.posture("neutral", 0.05)
-end
-
-function on_frame(frame)
-  local top = frame:sensor("CLAR_TOP")
-  local bell = frame:sensor("CLAR_BELL")
-  if top == nil or bell == nil then
-    return
-  end
-  local d = bell - top
-  local yaw = math.atan(-d.x, d.y)
-  local turn = p.quat_axis_angle(p.vec3(0.0, 0.0, 1.0), yaw)
-  p.set_goal(p.constraint("lhand"), top + d * 0.30 + p.rotate(turn, p.vec3(-0.045, -0.05, 0.0)))
-  p.set_goal(p.constraint("rhand"), top + d * 0.58 + p.rotate(turn, p.vec3(0.045, -0.05, 0.0)))
-  local tilt = math.atan(math.sqrt(d.x * d.x + d.y * d.y), -d.z)
-  local pitch_down = p.rad(70.0) - tilt
-  p.set_goal(p.constraint("head_orientation"), turn * p.quat_axis_angle(p.vec3(1.0, 0.0, 0.0), -pitch_down))
 end
 
 function on_sensor_lost(name)

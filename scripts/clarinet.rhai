@@ -20,12 +20,30 @@ import "lib/feet" as feet;
 // 1. Feet (named "lfoot" and "rfoot" by the shared library).
 feet::fix_feet(1);
 
-// 2. Hands and head orientation. Their goals are computed from the instrument in on_frame; while a
-//    clarinet marker is occluded they keep their last values, and when it returns the new goals slide
-//    in over 0.2 s (goal_ramp) instead of jumping.
-position("l_wrist", #{ name: "lhand", priority: 2, goal_ramp: 0.2 });
-position("r_wrist", #{ name: "rhand", priority: 2, goal_ramp: 0.2 });
-orientation("skullbase", #{ name: "head_orientation", priority: 2, tolerance: 0.01, goal_ramp: 0.2 });
+// 2. Hands and head orientation, computed from the instrument's two markers. Arithmetic on
+//    sensor(name) values builds an expression instead of a number; given as a goal, it is
+//    evaluated every frame by primo itself, with no script running per frame (docs/recipes.md,
+//    "Goals as expressions"). While either marker is occluded these goals keep their last values,
+//    and when it returns the new goals slide in over 0.2 s (goal_ramp) instead of jumping.
+//    clarinet_callback.rhai computes the same goals in on_frame, bit for bit.
+let top = sensor("CLAR_TOP");
+let bell = sensor("CLAR_BELL");
+let d = bell - top;
+// Heading of the instrument about the vertical (+z turns the front, +y, towards the left, -x).
+let yaw = atan(-d.x, d.y);
+let turn = quat_axis_angle(vec3(0.0, 0.0, 1.0), yaw);
+// The wrists hold the instrument at 30 % and 58 % of its length, 4.5 cm to the side of its axis and
+// 5 cm towards the body (the left hand mirrored).
+let lhand = top + d * 0.30 + rotate(turn, vec3(-0.045, -0.05, 0.0));
+let rhand = top + d * 0.58 + rotate(turn, vec3(0.045, -0.05, 0.0));
+// The instrument's angle from the vertical, and the head pitched down by 70 degrees minus it: its
+// forward axis then makes 160 degrees with the instrument's axis (bell to mouthpiece).
+let tilt = atan(sqrt(d.x * d.x + d.y * d.y), -d.z);
+let pitch_down = rad(70.0) - tilt;
+let head = turn * quat_axis_angle(vec3(1.0, 0.0, 0.0), -pitch_down);
+position("l_wrist", #{ name: "lhand", priority: 2, goal: lhand, goal_ramp: 0.2 });
+position("r_wrist", #{ name: "rhand", priority: 2, goal: rhand, goal_ramp: 0.2 });
+orientation("skullbase", #{ name: "head_orientation", priority: 2, tolerance: 0.01, goal: head, goal_ramp: 0.2 });
 
 // 3. Balance: the centre of mass over the support polygon of the feet, 2 cm inside its edge: heels
 //    and toe tips on the default humanoid; on imported skeletons, which have no heel joint (CMU, game
@@ -69,29 +87,6 @@ if humanoid {
     }, 0.05);
 } else {
     posture("neutral", 0.05);
-}
-
-// Every frame: the hands' and the head's goals from the instrument's two markers. When either marker
-// is occluded the goals keep their last values.
-fn on_frame(frame) {
-    let top = frame.sensor("CLAR_TOP");
-    let bell = frame.sensor("CLAR_BELL");
-    if top == () || bell == () {
-        return;
-    }
-    let d = bell - top;
-    // Heading of the instrument about the vertical (+z turns the front, +y, towards the left, -x).
-    let yaw = atan(-d.x, d.y);
-    let turn = quat_axis_angle(vec3(0.0, 0.0, 1.0), yaw);
-    // The wrists hold the instrument at 30 % and 58 % of its length, 4.5 cm to the side of its axis
-    // and 5 cm towards the body (the left hand mirrored).
-    set_goal(constraint("lhand"), top + d * 0.30 + rotate(turn, vec3(-0.045, -0.05, 0.0)));
-    set_goal(constraint("rhand"), top + d * 0.58 + rotate(turn, vec3(0.045, -0.05, 0.0)));
-    // The instrument's angle from the vertical, and the head pitched down by 70 degrees minus it: its
-    // forward axis then makes 160 degrees with the instrument's axis (bell to mouthpiece).
-    let tilt = atan(sqrt(d.x * d.x + d.y * d.y), -d.z);
-    let pitch_down = rad(70.0) - tilt;
-    set_goal(constraint("head_orientation"), turn * quat_axis_angle(vec3(1.0, 0.0, 0.0), -pitch_down));
 }
 
 fn on_sensor_lost(name) {

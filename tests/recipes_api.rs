@@ -5,7 +5,7 @@
 //!
 //! Contents:
 //! - helpers: a small H-Anim-named skeleton built in code, frames, a runner;
-//! - creation and options; goals from sensors and from `on_frame`; named constraints;
+//! - creation and options; goals from sensors, from expressions and from `on_frame`; named constraints;
 //! - ramps; missing sensors; `on_sensor_lost` / `on_sensor_found`;
 //! - imports of `scripts/lib/`; solver options; math helpers; declarations; `describe`;
 //! - hot reload; the generated editor definitions; the per-frame cost.
@@ -483,6 +483,131 @@ fn frame_fields_orientation_and_aliases() {
     assert_eq!(r.recipe.sensor_aliases(), [("lfinger".to_string(), "LFIN".to_string())]);
     let TaskKind::Orientation { goal, .. } = task(&r, "head").kind else { panic!() };
     assert!(goal.abs_diff_eq(q, 1e-15));
+}
+
+// ----- goals as expressions --------------------------------------------------------------------
+
+/// The same three goals, declared as expressions over sensors (`declared`) and computed in
+/// `on_frame` (`callback`), in both languages.
+const DECLARED_RHAI: &str = r#"
+    let a = sensor("LHAND");
+    let b = sensor("RHAND");
+    let d = b - a;
+    let yaw = atan(-d.x, d.y);
+    let turn = quat_axis_angle(vec3(0.0, 0.0, 1.0), yaw);
+    position("l_wrist", #{ name: "probe", goal: lerp(a, b, 0.25) + rotate(turn, vec3(0.0, -0.05, 0.0)), goal_ramp: 0.05 });
+    position("r_wrist", #{ name: "r", goal: b + normalize(cross(d, vec3(0.0, 0.0, 1.0))) * (0.1 * sqrt(dot(d, d))) });
+    orientation("skullbase", #{ name: "head", goal: turn * sensor("HEAD").orientation * quat_axis_angle(vec3(1.0, 0.0, 0.0), rad(10.0) - d.z) });
+    log(d);
+"#;
+const DECLARED_LUA: &str = r#"
+    local p = primo
+    local a, b = p.sensor("LHAND"), p.sensor("RHAND")
+    local d = b - a
+    local yaw = math.atan(-d.x, d.y)
+    local turn = p.quat_axis_angle(p.vec3(0.0, 0.0, 1.0), yaw)
+    p.position("l_wrist", { name = "probe", goal = p.lerp(a, b, 0.25) + p.rotate(turn, p.vec3(0.0, -0.05, 0.0)), goal_ramp = 0.05 })
+    p.position("r_wrist", { name = "r", goal = b + p.normalize(p.cross(d, p.vec3(0.0, 0.0, 1.0))) * (0.1 * math.sqrt(p.dot(d, d))) })
+    p.orientation("skullbase", { name = "head", goal = turn * p.sensor("HEAD").orientation * p.quat_axis_angle(p.vec3(1.0, 0.0, 0.0), p.rad(10.0) - d.z) })
+    p.log(d)
+"#;
+const CALLBACK_RHAI: &str = r#"
+    position("l_wrist", #{ name: "probe", goal_ramp: 0.05 });
+    position("r_wrist", #{ name: "r" });
+    orientation("skullbase", #{ name: "head" });
+    log("(sensor(\"RHAND\") - sensor(\"LHAND\"))");
+    fn on_frame(frame) {
+        let a = frame.sensor("LHAND");
+        let b = frame.sensor("RHAND");
+        let h = frame.orientation("HEAD");
+        if a == () || b == () || h == () { return; }
+        let d = b - a;
+        let yaw = atan(-d.x, d.y);
+        let turn = quat_axis_angle(vec3(0.0, 0.0, 1.0), yaw);
+        set_goal(constraint("probe"), lerp(a, b, 0.25) + rotate(turn, vec3(0.0, -0.05, 0.0)));
+        set_goal(constraint("r"), b + normalize(cross(d, vec3(0.0, 0.0, 1.0))) * (0.1 * sqrt(dot(d, d))));
+        set_goal(constraint("head"), turn * h * quat_axis_angle(vec3(1.0, 0.0, 0.0), rad(10.0) - d.z));
+    }
+"#;
+const CALLBACK_LUA: &str = r#"
+    local p = primo
+    p.position("l_wrist", { name = "probe", goal_ramp = 0.05 })
+    p.position("r_wrist", { name = "r" })
+    p.orientation("skullbase", { name = "head" })
+    p.log('(sensor("RHAND") - sensor("LHAND"))')
+    function on_frame(frame)
+      local a, b, h = frame.sensor("LHAND"), frame.sensor("RHAND"), frame.orientation("HEAD")
+      if a == nil or b == nil or h == nil then return end
+      local d = b - a
+      local yaw = math.atan(-d.x, d.y)
+      local turn = p.quat_axis_angle(p.vec3(0.0, 0.0, 1.0), yaw)
+      p.set_goal(p.constraint("probe"), p.lerp(a, b, 0.25) + p.rotate(turn, p.vec3(0.0, -0.05, 0.0)))
+      p.set_goal(p.constraint("r"), b + p.normalize(p.cross(d, p.vec3(0.0, 0.0, 1.0))) * (0.1 * math.sqrt(p.dot(d, d))))
+      p.set_goal(p.constraint("head"), turn * h * p.quat_axis_angle(p.vec3(1.0, 0.0, 0.0), p.rad(10.0) - d.z))
+    end
+"#;
+
+#[test]
+fn goal_expressions_give_the_bits_of_the_callback_that_computes_them() {
+    // LHAND is occluded on frames 4 to 6: every goal reads it, so every goal is held there, and
+    // the held probe blends back in over its goal_ramp when the sensor returns.
+    let mut frames = moving_frames(12);
+    for f in &mut frames[4..7] {
+        f.samples[0] = Sample::MISSING;
+    }
+    let (declared, _) = both(DECLARED_RHAI, DECLARED_LUA, &frames);
+    let (callback, _) = both(CALLBACK_RHAI, CALLBACK_LUA, &frames);
+    for (i, (a, b)) in declared.postures.iter().zip(&callback.postures).enumerate() {
+        let same = a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(same, "frame {i}: the declared goals and the callback's give different postures");
+    }
+    assert_eq!(declared.probe, callback.probe);
+    assert_eq!(declared.logs, callback.logs);
+    assert_eq!(declared.logs, ["(sensor(\"RHAND\") - sensor(\"LHAND\"))".to_string()]);
+    // Held, not released: the goal stays active while its sensor is missing (a sensor(name) goal
+    // would ramp out, see the test above), and the frames are counted.
+    assert!(declared.probe.iter().all(|&(activation, missing)| activation == 1.0 && !missing), "{:?}", declared.probe);
+    assert_eq!(declared.postures[4], declared.postures[6], "nothing moves while every goal is held");
+    let counts = declared.recipe.missing_frames();
+    let probe = counts.iter().find(|c| c.name.as_deref() == Some("probe")).expect("counted");
+    assert_eq!((probe.sensor.as_str(), probe.frames), ("LHAND or RHAND", 3));
+    // The goal itself, computed here from the last frame's samples.
+    let (a, b) = (frames[11].samples[0].position, frames[11].samples[1].position);
+    let d = b - a;
+    let turn = DQuat::from_axis_angle(DVec3::Z, (-d.x).atan2(d.y));
+    let TaskKind::Position { goal_m, .. } = task(&declared, "probe").kind else { panic!() };
+    assert_eq!(goal_m, a.lerp(b, 0.25) + turn * DVec3::new(0.0, -0.05, 0.0));
+    let text = declared.recipe.describe(&declared.tasks, &skeleton());
+    assert!(text.contains("goal <- (lerp(sensor(\"LHAND\"), sensor(\"RHAND\"), 0.25) + rotate("), "{text}");
+}
+
+#[test]
+fn goal_expressions_are_checked_where_they_are_written() {
+    let cases = [
+        (
+            "let d = sensor(\"LHAND\") - sensor(\"RHAND\");\nposition(\"l_wrist\", #{ goal: d - 1.0 });",
+            "local d = primo.sensor(\"LHAND\") - primo.sensor(\"RHAND\")\nprimo.position(\"l_wrist\", { goal = d - 1.0 })",
+            "cannot subtract a vec3 and a number in an expression",
+        ),
+        (
+            "let d = sensor(\"LHAND\") * 2.0;\norientation(\"skullbase\", #{ goal: d });",
+            "local d = primo.sensor(\"LHAND\") * 2.0\nprimo.orientation(\"skullbase\", { goal = d })",
+            "orientation: the goal of a orientation constraint must be a quaternion, sensor(name) or a quaternion expression, got an expression (a vec3)",
+        ),
+        (
+            "let d = sensor(\"LHAND\");\nposition(\"l_wrist\", #{ goal: quat_axis_angle(d, sqrt(d.x)) });",
+            "local d = primo.sensor(\"LHAND\")\nprimo.position(\"l_wrist\", { goal = primo.quat_axis_angle(d, math.sqrt(d.x)) })",
+            "position: the goal of a position constraint must be a vec3, sensor(name) or a vec3 expression, got an expression (a quaternion)",
+        ),
+    ];
+    let skel = skeleton();
+    for (rhai, lua, message) in cases {
+        for (lang, src) in [(Language::Rhai, rhai), (Language::Lua, lua)] {
+            let err = Recipe::load_str(src, lang, &recipe_path(lang), &skel, &[]).expect_err("a wrong expression");
+            assert!(err.message.contains(message), "{lang}: {}", err.message);
+            assert_eq!(err.line, Some(2), "{lang}: {err}");
+        }
+    }
 }
 
 // ----- imports, solver options, math, describe -------------------------------------------------

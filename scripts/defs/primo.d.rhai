@@ -119,9 +119,9 @@ fn set_weight(h: Handle, w: float) -> ();
 /// - joints: a count of joints up the chain from the effector, or joint names
 fn set_recruiting(h: Handle, joints: ?) -> ();
 
-/// Sets a fixed goal, or binds the goal to a sensor. NaN or infinite goals are an error and are not applied.
+/// Sets a fixed goal, or binds the goal to a sensor or to an expression over sensors. NaN or infinite goals are an error and are not applied.
 /// - h: a constraint handle
-/// - value: vec3, quaternion, sensor(name) (follows that sensor every frame), values or posture reference
+/// - value: vec3, quaternion, sensor(name) (follows that sensor every frame), a goal expression over sensors (evaluated every frame), values or posture reference
 fn set_goal(h: Handle, value: ?) -> ();
 
 /// Moves the controlled point of a position, pose or fix_position constraint.
@@ -148,7 +148,7 @@ fn constraint(name: String) -> Handle;
 
 // ----- Sensors
 
-/// A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing.
+/// A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing. Arithmetic and math helpers on it (s.x, s.orientation, a - b, rotate(q, v), ...) build a goal expression, which primo evaluates every frame and which keeps its last value while a sensor it reads is missing.
 /// - name: sensor (marker) name or alias, case-insensitive
 fn sensor(name: String) -> Sensor;
 

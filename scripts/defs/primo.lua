@@ -186,9 +186,9 @@ function primo.set_weight(h, w) end
 ---@param joints integer|string[] a count of joints up the chain from the effector, or joint names
 function primo.set_recruiting(h, joints) end
 
---- Sets a fixed goal, or binds the goal to a sensor. NaN or infinite goals are an error and are not applied.
+--- Sets a fixed goal, or binds the goal to a sensor or to an expression over sensors. NaN or infinite goals are an error and are not applied.
 ---@param h primo.Handle a constraint handle
----@param value primo.Vec3|primo.Quat|primo.Sensor|number[] vec3, quaternion, sensor(name) (follows that sensor every frame), values or posture reference
+---@param value primo.Vec3|primo.Quat|primo.Sensor|number[] vec3, quaternion, sensor(name) (follows that sensor every frame), a goal expression over sensors (evaluated every frame), values or posture reference
 function primo.set_goal(h, value) end
 
 --- Moves the controlled point of a position, pose or fix_position constraint.
@@ -216,7 +216,7 @@ function primo.constraint(name) end
 
 -- ----- Sensors
 
---- A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing.
+--- A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing. Arithmetic and math helpers on it (s.x, s.orientation, a - b, rotate(q, v), ...) build a goal expression, which primo evaluates every frame and which keeps its last value while a sensor it reads is missing.
 ---@param name string sensor (marker) name or alias, case-insensitive
 ---@return primo.Sensor
 function primo.sensor(name) end

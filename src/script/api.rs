@@ -348,9 +348,9 @@ pub static FUNCTIONS: &[ApiFn] = &[
     ApiFn {
         name: "set_goal",
         group: Group::Modify,
-        params: &[HANDLE, req("value", Ty::Goal, "vec3, quaternion, sensor(name) (follows that sensor every frame), values or posture reference")],
+        params: &[HANDLE, req("value", Ty::Goal, "vec3, quaternion, sensor(name) (follows that sensor every frame), a goal expression over sensors (evaluated every frame), values or posture reference")],
         ret: Ty::Unit,
-        doc: "Sets a fixed goal, or binds the goal to a sensor. NaN or infinite goals are an error and are not applied.",
+        doc: "Sets a fixed goal, or binds the goal to a sensor or to an expression over sensors. NaN or infinite goals are an error and are not applied.",
         call: |h, a| h.set_goal(a),
     },
     ApiFn {
@@ -399,7 +399,7 @@ pub static FUNCTIONS: &[ApiFn] = &[
         group: Group::Sensors,
         params: &[req("name", Ty::Str, "sensor (marker) name or alias, case-insensitive")],
         ret: Ty::Sensor,
-        doc: "A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing.",
+        doc: "A goal source for set_goal / opts.goal: the constraint follows the sensor every frame and is inactive while its sample is missing. Arithmetic and math helpers on it (s.x, s.orientation, a - b, rotate(q, v), ...) build a goal expression, which primo evaluates every frame and which keeps its last value while a sensor it reads is missing.",
         call: |h, a| h.sensor(a),
     },
     ApiFn {

@@ -24,9 +24,10 @@
 
 use super::declarations::Declarations;
 use super::frame_view::{FrameView, SensorEvent};
+use super::goal_expr::ExprKind;
 use super::joints::Joints;
 use super::outbox::Outbox;
-use super::registry::{apply_goal, set_offset, Change, Goal, Kind, NewConstraint, Registry};
+use super::registry::{apply_goal, set_offset, Binding, Change, Goal, Kind, NewConstraint, Registry};
 use super::suggest::closest;
 use super::value::{finite_vec3, priority, unit_quat, weight, Args, HostError, HostResult, Value};
 use crate::frame::SensorFrame;
@@ -97,7 +98,21 @@ impl Host {
             (Kind::Upright, _) => Err(HostError(format!(
                 "{func}: an upright constraint keeps its axis along the world up; it takes no goal"
             ))),
-            (_, Value::Sensor(name)) if kind.needs() != 0 => Ok(Change::Bind(name.clone())),
+            (_, Value::Sensor(name)) if kind.needs() != 0 => Ok(Change::Bind(Binding::Sensor(name.clone()))),
+            (Kind::Position | Kind::LookAt | Kind::ComPoint | Kind::Orientation, Value::Expr(e)) => {
+                let wanted = if kind == Kind::Orientation { ExprKind::Quat } else { ExprKind::Vec3 };
+                if e.kind() != wanted {
+                    return Err(wrong(if wanted == ExprKind::Quat {
+                        "a quaternion, sensor(name) or a quaternion expression"
+                    } else {
+                        "a vec3, sensor(name) or a vec3 expression"
+                    }));
+                }
+                Ok(Change::Bind(Binding::Expr(e.compile().map_err(|m| HostError(format!("{func}: {m}")))?)))
+            }
+            (Kind::Pose, Value::Expr(_)) => Err(HostError(format!(
+                "{func}: a pose constraint takes no goal expression; bind a position and an orientation constraint instead"
+            ))),
             (Kind::Position | Kind::LookAt | Kind::ComPoint | Kind::Pose, Value::Vec3(p)) => {
                 Ok(Change::Goal(Goal::Point(finite_vec3(func, "goal", *p)?)))
             }
@@ -269,7 +284,7 @@ impl Host {
                 let kind = TaskKind::CenterOfMass(ComTarget::Support { joints, margin_m: 0.02 });
                 self.create(a.func, Kind::ComSupport, kind, label, opts)
             }
-            v @ (Value::Vec3(_) | Value::Sensor(_)) => {
+            v @ (Value::Vec3(_) | Value::Sensor(_) | Value::Expr(_)) => {
                 let kind = TaskKind::CenterOfMass(ComTarget::Point { goal_m: DVec3::ZERO, horizontal_only: false });
                 let label = "center_of_mass(point)".to_string();
                 // The first argument is the goal: validated and queued like `opts.goal`.

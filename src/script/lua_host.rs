@@ -85,15 +85,20 @@ impl Budget {
 /// Chunk names (`recipe.lua`, `lib/feet.lua`) to files, for error messages.
 pub(crate) type Chunks = Arc<Mutex<HashMap<String, PathBuf>>>;
 
-/// primo's value types in this Lua state: their metatables (by identity) and the handle tables.
-struct Types {
+/// primo's value types in this Lua state: their metatables (by identity), the handle tables and
+/// the goal expressions.
+pub(super) struct Types {
     vec3: Table,
     quat: Table,
     sensor: Table,
     handle: Table,
+    expr: Table,
     vec3_ptr: usize,
     quat_ptr: usize,
     sensor_ptr: usize,
+    expr_ptr: usize,
+    /// The expressions the recipe built; an expression in Lua is a table holding its index here.
+    pub(super) exprs: Mutex<Vec<super::goal_expr::GoalExpr>>,
     /// One table per constraint id, so that `constraint(name)` returns the same object every frame.
     handles: Mutex<HashMap<u64, Table>>,
     handle_ids: Mutex<HashMap<usize, u64>>,
@@ -101,16 +106,19 @@ struct Types {
 
 impl Types {
     fn new(lua: &Lua) -> mlua::Result<Types> {
-        let (vec3, quat, sensor, handle) =
-            (lua.create_table()?, lua.create_table()?, lua.create_table()?, lua.create_table()?);
+        let (vec3, quat, sensor, handle, expr) =
+            (lua.create_table()?, lua.create_table()?, lua.create_table()?, lua.create_table()?, lua.create_table()?);
         Ok(Types {
             vec3_ptr: vec3.to_pointer() as usize,
             quat_ptr: quat.to_pointer() as usize,
             sensor_ptr: sensor.to_pointer() as usize,
+            expr_ptr: expr.to_pointer() as usize,
             vec3,
             quat,
             sensor,
             handle,
+            expr,
+            exprs: Mutex::new(Vec::new()),
             handles: Mutex::new(HashMap::new()),
             handle_ids: Mutex::new(HashMap::new()),
         })
@@ -200,7 +208,7 @@ fn type_name(v: &LuaValue) -> &'static str {
     }
 }
 
-fn to_value(types: &Types, v: &LuaValue, depth: usize) -> Result<Value, String> {
+pub(super) fn to_value(types: &Types, v: &LuaValue, depth: usize) -> Result<Value, String> {
     Ok(match v {
         LuaValue::Nil => Value::Unit,
         LuaValue::Boolean(b) => Value::Bool(*b),
@@ -224,6 +232,7 @@ fn to_value(types: &Types, v: &LuaValue, depth: usize) -> Result<Value, String> 
                 Some(p) if p == types.sensor_ptr => {
                     Value::Sensor(t.raw_get::<String>("name").map_err(|_| "a broken sensor(...) value".to_string())?)
                 }
+                Some(p) if p == types.expr_ptr => Value::Expr(super::lua_expr::expr_of(types, t)?),
                 _ => table_value(types, t, depth)?,
             }
         }
@@ -270,7 +279,7 @@ fn table_value(types: &Types, t: &Table, depth: usize) -> Result<Value, String> 
     Ok(Value::Array(list.into_iter().map(|v| v.unwrap_or(Value::Unit)).collect()))
 }
 
-fn from_value(lua: &Lua, types: &Types, v: Value) -> mlua::Result<LuaValue> {
+pub(super) fn from_value(lua: &Lua, types: &Types, v: Value) -> mlua::Result<LuaValue> {
     let with_fields = |mt: &Table, fields: &[(&str, LuaValue)]| -> mlua::Result<LuaValue> {
         let t = lua.create_table_with_capacity(0, fields.len())?;
         for (k, v) in fields {
@@ -300,6 +309,7 @@ fn from_value(lua: &Lua, types: &Types, v: Value) -> mlua::Result<LuaValue> {
         )?,
         Value::Handle(id) => LuaValue::Table(types.handle_table(lua, id)?),
         Value::Sensor(s) => with_fields(&types.sensor, &[("name", LuaValue::String(lua.create_string(&s)?))])?,
+        Value::Expr(e) => with_fields(&types.expr, &[("id", LuaValue::Integer(super::lua_expr::store(types, e)?))])?,
         Value::Array(items) => {
             let t = lua.create_table_with_capacity(items.len(), 0)?;
             for (i, item) in items.into_iter().enumerate() {
@@ -568,6 +578,7 @@ fn fast_table(lua: &Lua, host: &SharedHost, types: &Arc<Types>) -> mlua::Result<
         id.map(|id| t.handle_table(lua, id)).transpose()
     })?;
     fast.raw_set("constraint", func)?;
+    super::lua_expr::register(lua, &fast, types)?;
     for m in api::FRAME_METHODS {
         let h = host.clone();
         let names = m.param_names();
@@ -689,6 +700,7 @@ fn setup(
         types.quat.clone(),
         types.handle.clone(),
         types.sensor.clone(),
+        types.expr.clone(),
         frame.clone(),
         primo,
         handle_methods,

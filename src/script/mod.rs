@@ -20,6 +20,7 @@
 //! | callbacks | `on_frame(frame)`, `on_sensor_lost(name)`, `on_sensor_found(name)` |
 //! | solver | `solver(#{ mode, iterations, tolerance, damping, budget_us })` |
 //! | math | `vec3`, `quat`, `quat_axis_angle`, `lerp`, `dot`, `cross`, `normalize`, `length`, `distance`, `rotate`, `inverse`, `deg`, `rad`; `+ - *` on vectors, `q * v` rotates |
+//! | expressions | the operators, fields (`.x`, `sensor(name).orientation`), math helpers and the languages' `atan`, `sqrt`, `sin`, ... on `sensor(name)` values build a goal expression, evaluated in Rust every frame once given as a goal ([`goal_expr`]) |
 //! | other | `log(msg)` (and `print`), `osc_send(address, values)`, `device(uri)`, `sensor_alias(alias, sensor)` |
 //! | filters | `filter(sensor_or_"*", #{ kind: "one_euro" \| "lowpass" \| "none", ... })` (see [`crate::filter`]) |
 //!
@@ -70,15 +71,18 @@ mod budget;
 mod declarations;
 pub mod defs;
 mod frame_view;
+pub mod goal_expr;
 pub mod host;
 mod imports;
 mod joints;
 mod lua_errors;
+mod lua_expr;
 mod lua_host;
 mod lua_sandbox;
 mod math;
 mod outbox;
 mod registry;
+mod rhai_expr;
 mod rhai_host;
 mod suggest;
 pub mod value;

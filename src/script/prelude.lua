@@ -2,7 +2,7 @@
 -- include_str!): the sandbox wrappers, the Vec3 and Quat operators, the frame methods and the fast
 -- paths. Its arguments are the Rust-made pieces it wires together; lua_host.rs's module docs say why
 -- each piece is on the side it is.
-local fatal, guard, fast, Vec3, Quat, Handle, Sensor, frame, primo, handle_methods = ...
+local fatal, guard, fast, Vec3, Quat, Handle, Sensor, Expr, frame, primo, handle_methods = ...
 local pack, unpack, error, type, rawget, select, tostring = table.pack, table.unpack, error, type, rawget, select, tostring
 local raw_pcall, raw_xpcall, raw_setmetatable, getmetatable, math_type = pcall, xpcall, setmetatable, getmetatable, math.type
 local co = coroutine
@@ -56,6 +56,13 @@ local function what(v)
   return "a " .. type(v)
 end
 local function op_error(verb, a, b) error("cannot " .. verb .. " " .. what(a) .. " and " .. what(b), 3) end
+-- Arithmetic with a sensor(name) value or an expression on either side builds an expression (in
+-- Rust: lua_expr.rs); the vector operators below check for that only where they would fail.
+local expr_op, SENSOR, EXPR = fast.expr_op, "primo.Sensor", "primo.Expr"
+local function symbolic(v)
+  local m = getmetatable(v)
+  return m == SENSOR or m == EXPR
+end
 local rotate, qmul = fast.rotate, fast.qmul
 local function mul(a, b)
   local ma, mb = getmetatable(a), getmetatable(b)
@@ -63,20 +70,30 @@ local function mul(a, b)
   if mb == V and type(a) == "number" then return vec3(b.x * a, b.y * a, b.z * a) end
   if ma == Q and mb == V then return vec3(rotate(a.w, a.x, a.y, a.z, b.x, b.y, b.z)) end
   if ma == Q and mb == Q then return quat(qmul(a.w, a.x, a.y, a.z, b.w, b.x, b.y, b.z)) end
+  if symbolic(a) or symbolic(b) then return expr_op("mul", a, b) end
   op_error("multiply", a, b)
 end
 Vec3.__metatable, Vec3.__name = V, V
 Vec3.__add = function(a, b)
-  if getmetatable(a) ~= V or getmetatable(b) ~= V then op_error("add", a, b) end
+  if getmetatable(a) ~= V or getmetatable(b) ~= V then
+    if symbolic(a) or symbolic(b) then return expr_op("add", a, b) end
+    op_error("add", a, b)
+  end
   return raw_setmetatable({ x = a.x + b.x, y = a.y + b.y, z = a.z + b.z }, Vec3)
 end
 Vec3.__sub = function(a, b)
-  if getmetatable(a) ~= V or getmetatable(b) ~= V then op_error("subtract", a, b) end
+  if getmetatable(a) ~= V or getmetatable(b) ~= V then
+    if symbolic(a) or symbolic(b) then return expr_op("sub", a, b) end
+    op_error("subtract", a, b)
+  end
   return raw_setmetatable({ x = a.x - b.x, y = a.y - b.y, z = a.z - b.z }, Vec3)
 end
 Vec3.__mul = mul
 Vec3.__div = function(a, b)
-  if getmetatable(a) ~= V or type(b) ~= "number" then op_error("divide", a, b) end
+  if getmetatable(a) ~= V or type(b) ~= "number" then
+    if symbolic(a) or symbolic(b) then return expr_op("div", a, b) end
+    op_error("divide", a, b)
+  end
   return vec3(a.x / b, a.y / b, a.z / b)
 end
 Vec3.__unm = function(a) return vec3(-a.x, -a.y, -a.z) end
@@ -97,6 +114,33 @@ Quat.__newindex = function() error("quaternions are read-only", 2) end
 Sensor.__metatable, Sensor.__name = "primo.Sensor", "primo.Sensor"
 Sensor.__tostring = function(v) return 'sensor("' .. rawget(v, "name") .. '")' end
 Sensor.__newindex = function() error("sensor(...) values are read-only", 2) end
+Expr.__metatable, Expr.__name = EXPR, EXPR
+for _, op in ipairs({ "add", "sub", "mul", "div" }) do
+  local f = function(a, b) return expr_op(op, a, b) end
+  Sensor["__" .. op], Expr["__" .. op] = f, f
+end
+Sensor.__unm = function(a) return expr_op("unm", a) end
+Expr.__unm = Sensor.__unm
+-- `s.x`, `e.y`, `s.orientation` (the `name` of a sensor is a raw field and never comes here).
+Sensor.__index = function(v, k) return expr_op("field", v, k) end
+Expr.__index = Sensor.__index
+Expr.__newindex = function() error("expressions are read-only", 2) end
+Expr.__tostring = fast.expr_text
+-- The math library on a sensor(name) value or an expression builds an expression too.
+for _, name in ipairs({ "sqrt", "sin", "cos", "tan", "asin", "acos", "abs" }) do
+  local raw = math[name]
+  math[name] = function(x, ...)
+    if type(x) ~= "number" and symbolic(x) then return expr_op(name, x) end
+    return raw(x, ...)
+  end
+end
+local raw_atan = math.atan
+math.atan = function(y, x, ...)
+  if type(y) ~= "number" or (x ~= nil and type(x) ~= "number") then
+    if symbolic(y) or symbolic(x) then return expr_op("atan", y, x) end
+  end
+  return raw_atan(y, x, ...)
+end
 
 local raw_vec3 = primo.vec3
 -- Hot: three C calls at most on the usual path (floats); integers become floats like in Rhai.

@@ -12,9 +12,10 @@
 //!   ([`Registry::rollback`]): the queue is dropped and the journal undone, so its constraints keep
 //!   the goals of the last good frame. The session's set is never touched by a failed callback,
 //!   because nothing reaches it before the commit.
-//! - **Bindings.** `set_goal(h, sensor(name))` binds a goal to a sensor; [`Registry::apply_bindings`]
-//!   refreshes the bound goals every frame whatever the callbacks did, so a recipe error never
-//!   freezes the constraints that follow sensors.
+//! - **Bindings.** `set_goal(h, sensor(name))` binds a goal to a sensor, `set_goal(h, expression)`
+//!   to an expression over sensors ([`super::goal_expr`]); [`Registry::apply_bindings`] refreshes
+//!   the bound goals every frame whatever the callbacks did, so a recipe error never freezes the
+//!   constraints that follow sensors.
 //!
 //! **One handle, two copies of each task.** Each constraint has one handle, into the session's set
 //! (once installed), and the registry keeps its own copy of the committed [`Task`] beside it. A
@@ -36,12 +37,14 @@
 //! [`TaskSet::activate`]).
 
 use super::frame_view::FrameView;
+use super::goal_expr::{ExprKind, NoValue, Program, Val};
 use super::joints::Joints;
 use super::suggest::did_you_mean;
-use super::value::{Args, HostError, HostResult, Value};
+use super::value::{unit_quat, Args, HostError, HostResult, Value};
 use crate::tasks::{ComTarget, Recruiting, Task, TaskHandle, TaskKind, TaskSet};
 use glam::{DQuat, DVec3};
 use std::collections::HashMap;
+use std::sync::Arc;
 
 /// What a constraint is, as far as validating calls on it goes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,7 +111,7 @@ pub(crate) enum Change {
     Weight(f64),
     Recruiting(Recruiting),
     Goal(Goal),
-    Bind(String),
+    Bind(Binding),
     Offset(DVec3),
     Activate,
     Deactivate,
@@ -117,7 +120,7 @@ pub(crate) enum Change {
 
 #[derive(Debug, Clone)]
 enum Command {
-    Create { id: u64, task: Box<Task>, binding: Option<String>, parts: u8 },
+    Create { id: u64, task: Box<Task>, binding: Option<Binding>, parts: u8 },
     Set { id: u64, change: Change },
 }
 
@@ -136,8 +139,8 @@ pub(crate) struct NewConstraint {
     pub label: String,
     pub goal_ramp_s: f64,
     pub task: Task,
-    /// The sensor its goal follows, when the creation bound it to one.
-    pub binding: Option<String>,
+    /// What its goal follows, when the creation bound it.
+    pub binding: Option<Binding>,
     /// The goal parts ([`POINT`], [`ROTATION`]) the creation gave it.
     pub parts: u8,
 }
@@ -155,7 +158,7 @@ struct Entry {
     /// Created by a callback that then failed: it never existed for the session.
     discarded: bool,
     /// Committed state from here on.
-    binding: Option<String>,
+    binding: Option<Binding>,
     parts: u8,
     /// The committed task (see the module documentation): `None` before the commit that creates
     /// it and after the one that removes it.
@@ -189,6 +192,37 @@ pub struct Registry {
     /// Ids whose committed goal follows a sensor (rebuilt when bindings change).
     bound: Vec<u64>,
     bound_dirty: bool,
+    /// Scratch space of the expressions' evaluation, kept so that frames do not allocate.
+    expr_slots: Vec<Val>,
+}
+
+/// What a bound goal follows.
+#[derive(Debug, Clone)]
+pub(crate) enum Binding {
+    /// A sensor's sample; while the sensor is missing the goal is missing (the constraint ramps out).
+    Sensor(String),
+    /// An expression over sensors; while it cannot be computed the goal keeps its last value.
+    Expr(Arc<Program>),
+}
+
+impl PartialEq for Binding {
+    fn eq(&self, other: &Binding) -> bool {
+        match (self, other) {
+            (Binding::Sensor(a), Binding::Sensor(b)) => a == b,
+            (Binding::Expr(a), Binding::Expr(b)) => Arc::ptr_eq(a, b),
+            _ => false,
+        }
+    }
+}
+
+impl Binding {
+    /// The sensors it reads, for reports ("HEAD", or "CLAR_TOP or CLAR_BELL").
+    fn sensors(&self) -> String {
+        match self {
+            Binding::Sensor(s) => s.clone(),
+            Binding::Expr(p) => p.sensors().join(" or "),
+        }
+    }
 }
 
 impl Registry {
@@ -377,7 +411,8 @@ impl Registry {
     }
 
     /// Moves every sensor-bound goal to its sensor's sample in `frame`, or marks it missing (and
-    /// counts the frame).
+    /// counts the frame); sets every expression-bound goal to its expression's value, or keeps it
+    /// (and counts the frame when a sensor was missing).
     pub fn apply_bindings(&mut self, tasks: &mut TaskSet, frame: &mut FrameView) {
         if self.bound_dirty {
             self.bound = (1..=self.entries.len() as u64)
@@ -388,32 +423,62 @@ impl Registry {
                 .collect();
             self.bound_dirty = false;
         }
-        if frame.frames_seen().is_none() {
-            return;
-        }
+        let Some(frame_no) = frame.frames_seen() else { return };
         for &id in &self.bound {
             let e = &mut self.entries[id as usize - 1];
-            let (Some(h), Some(sensor)) = (e.handle, e.binding.as_deref()) else { continue };
-            let goal = frame.goal_sample(sensor).and_then(|(p, q)| match e.kind {
-                Kind::Orientation => q.map(|q| (None, Some(q))),
-                Kind::Pose => q.map(|q| (Some(p), Some(q))),
-                _ => Some((Some(p), None)),
-            });
-            let Some(task) = tasks.goal_mut(h) else { continue };
-            match goal {
-                Some((p, q)) => {
-                    if let Some(p) = p {
-                        apply_goal(&mut task.kind, &Goal::Point(p));
+            let Some(h) = e.handle else { continue };
+            match &e.binding {
+                Some(Binding::Sensor(sensor)) => {
+                    let goal = frame.goal_sample(sensor).and_then(|(p, q)| match e.kind {
+                        Kind::Orientation => q.map(|q| (None, Some(q))),
+                        Kind::Pose => q.map(|q| (Some(p), Some(q))),
+                        _ => Some((Some(p), None)),
+                    });
+                    let Some(task) = tasks.goal_mut(h) else { continue };
+                    match goal {
+                        Some((p, q)) => {
+                            if let Some(p) = p {
+                                apply_goal(&mut task.kind, &Goal::Point(p));
+                            }
+                            if let Some(q) = q {
+                                apply_goal(&mut task.kind, &Goal::Rotation(q));
+                            }
+                            set_goal_missing(task, false);
+                        }
+                        None => {
+                            set_goal_missing(task, true);
+                            e.missing_frames += 1;
+                        }
                     }
-                    if let Some(q) = q {
-                        apply_goal(&mut task.kind, &Goal::Rotation(q));
+                }
+                Some(Binding::Expr(program)) => {
+                    let value = program.eval(&mut self.expr_slots, |name, kind| match kind {
+                        ExprKind::Quat => frame.sensor_orientation(name).map(Val::Quat),
+                        _ => frame.sensor_position(name).map(Val::Vec3),
+                    });
+                    // Checked and normalised as `set_goal` does with a value.
+                    let goal = match value {
+                        Ok(Val::Vec3(p)) => Goal::Point(p),
+                        Ok(Val::Quat(q)) => match unit_quat("set_goal", "goal", q) {
+                            Ok(q) => Goal::Rotation(q),
+                            Err(_) => continue,
+                        },
+                        Ok(Val::Number(_)) | Err(NoValue::Invalid) => continue,
+                        Err(NoValue::Missing(_)) => {
+                            e.missing_frames += 1;
+                            continue;
+                        }
+                    };
+                    // As a callback's `set_goal` is committed (see `commit`), blending in after
+                    // frames without a goal.
+                    apply(tasks, h, &Change::Goal(goal), false);
+                    let skipped = e.last_goal_frame.is_some_and(|f| frame_no > f + 1);
+                    if skipped && e.goal_ramp_s > 0.0 {
+                        tasks.blend_goal(h, e.goal_ramp_s);
                     }
-                    set_goal_missing(task, false);
+                    e.last_goal_frame = Some(frame_no);
                 }
-                None => {
-                    set_goal_missing(task, true);
-                    e.missing_frames += 1;
-                }
+                None => {}
             }
         }
     }
@@ -454,7 +519,7 @@ impl Registry {
                 id: i as u64 + 1,
                 name: e.name.clone(),
                 label: e.label.clone(),
-                sensor: e.binding.clone().unwrap_or_default(),
+                sensor: e.binding.as_ref().map(Binding::sensors).unwrap_or_default(),
                 frames: e.missing_frames,
             })
             .collect()
@@ -466,7 +531,10 @@ impl Registry {
         self.entries
             .iter()
             .filter(|e| !e.removed && !e.discarded)
-            .filter_map(|e| Some((e.handle?, e.binding.clone()?)))
+            .filter_map(|e| match &e.binding {
+                Some(Binding::Sensor(s)) => Some((e.handle?, s.clone())),
+                _ => None,
+            })
             .collect()
     }
 
@@ -502,8 +570,11 @@ impl Registry {
                 let _ = write!(line, "  ramp {} s", t.ramp_s);
             }
             match &e.binding {
-                Some(s) => {
+                Some(Binding::Sensor(s)) => {
                     let _ = write!(line, "  goal <- sensor {s}");
+                }
+                Some(Binding::Expr(p)) => {
+                    let _ = write!(line, "  goal <- {}", p.text());
                 }
                 None if e.kind.needs() != 0 && e.parts & e.kind.needs() != e.kind.needs() => {
                     line.push_str("  (no goal yet)")

@@ -84,6 +84,8 @@ fn to_value(d: &Dynamic, depth: usize) -> Value {
         Value::Handle(h.0)
     } else if let Some(s) = d.read_lock::<SensorRef>() {
         Value::Sensor(s.0.clone())
+    } else if let Some(e) = d.read_lock::<super::goal_expr::GoalExpr>() {
+        Value::Expr(e.clone())
     } else if d.is::<FrameRef>() {
         Value::Frame
     } else if let Ok(a) = d.as_array_ref() {
@@ -112,6 +114,7 @@ fn from_value(v: Value) -> Dynamic {
         Value::Quat(q) => Dynamic::from(q),
         Value::Handle(id) => Dynamic::from(Handle(id)),
         Value::Sensor(s) => Dynamic::from(SensorRef(s)),
+        Value::Expr(e) => Dynamic::from(e),
         Value::Frame => Dynamic::from(FrameRef),
         Value::Array(items) => Dynamic::from_array(items.into_iter().map(from_value).collect::<Array>()),
         Value::Map(fields) => {
@@ -572,6 +575,7 @@ fn register_types(engine: &mut Engine, _host: &SharedHost) {
         .register_fn("to_debug", |s: &mut SensorRef| format!("sensor(\"{}\")", s.0))
         .register_fn("to_string", |_: &mut FrameRef| "frame".to_string())
         .register_fn("to_debug", |_: &mut FrameRef| "frame".to_string());
+    super::rhai_expr::register(engine);
 }
 
 /// A Rhai error as a [`RecipeError`] at the innermost place known: errors inside functions and

@@ -29,6 +29,8 @@ pub enum Value {
     Handle(u64),
     /// `sensor(name)`: a goal source, bound with `set_goal`.
     Sensor(String),
+    /// An expression over sensors ([`super::goal_expr`]): a goal source computed every frame.
+    Expr(super::goal_expr::GoalExpr),
     /// The frame object passed to `on_frame`.
     Frame,
     Array(Vec<Value>),
@@ -50,6 +52,7 @@ impl Value {
             Value::Quat(_) => "a quaternion".into(),
             Value::Handle(_) => "a constraint handle".into(),
             Value::Sensor(_) => "a sensor(...) goal".into(),
+            Value::Expr(e) => format!("an expression ({})", e.kind().describe()),
             Value::Frame => "the frame".into(),
             Value::Array(_) => "an array".into(),
             Value::Map(_) => "a map".into(),
@@ -78,6 +81,7 @@ impl fmt::Display for Value {
             Value::Quat(q) => write!(f, "{}", fmt_quat(*q)),
             Value::Handle(id) => write!(f, "constraint #{id}"),
             Value::Sensor(s) => write!(f, "sensor(\"{s}\")"),
+            Value::Expr(e) => write!(f, "{e}"),
             Value::Frame => write!(f, "frame"),
             Value::Array(items) => {
                 write!(f, "[")?;
