@@ -5,6 +5,7 @@
 //! - [`align`]: turning a skeleton's up axis onto the world's by a solve on the root.
 
 pub mod align;
+pub mod eigen;
 pub mod linalg;
 pub mod priority;
 pub mod solve;

@@ -33,7 +33,7 @@
 //!    Gram-Schmidt are the Cholesky factor of `G`, so `G` itself is factorised only under constant
 //!    damping);
 //! 4. otherwise the eigen-decomposition `G = U diag(sigma^2) U^T` (Householder tridiagonalisation
-//!    and implicit QL, [`linalg::symmetric_eigen`]) gives the singular directions `w_k = Jt^T u_k`,
+//!    and implicit QL, [`eigen::symmetric_eigen`]) gives the singular directions `w_k = Jt^T u_k`,
 //!    with `sigma_k = |w_k|` (more accurate for small singular values than the square root of an
 //!    eigenvalue of `G`, which squares the condition), the damped solution
 //!    `pinv_damped(Jt) dx_hat = sum_k w_k (u_k . dx_hat) / (sigma_k^2 + lambda_k^2)` (that is
@@ -82,7 +82,7 @@
 //! moves a dof clamped just then: the levels above it are unchanged by the clamp (their restricted
 //! Jacobians are zero on those dofs), so their solutions and basis are kept from the pass before.
 
-use super::linalg;
+use super::{eigen, linalg};
 use crate::tasks::TaskStack;
 
 /// How a level's pseudo-inverse is damped near singularities.
@@ -1145,7 +1145,7 @@ impl PrioritySolver {
     fn solve_level_eigen(&mut self, m: usize, n: usize, params: &StepParams, noise: f64) -> (usize, f64, f64, f64) {
         let restricted = &self.restricted_jacobian[..m * n];
         let eigenvectors = &mut self.eigenvectors[..m * m];
-        linalg::symmetric_eigen(&mut self.gram[..m * m], m, Some(&mut *eigenvectors), &mut self.eigenvalues[..m]);
+        eigen::symmetric_eigen(&mut self.gram[..m * m], m, Some(&mut *eigenvectors), &mut self.eigenvalues[..m]);
 
         // Singular directions w_k = Jt^T u_k and values sigma_k = |w_k|.
         let directions = &mut self.directions[..m * n];
@@ -1254,7 +1254,7 @@ impl PrioritySolver {
         linalg::gram(columns, k, m, normal);
         let vectors = &mut self.normal_vectors[..k * k];
         let values = &mut self.normal_values[..k];
-        linalg::symmetric_eigen(normal, k, Some(&mut *vectors), values);
+        eigen::symmetric_eigen(normal, k, Some(&mut *vectors), values);
         let gradient = &mut self.gradient[..k];
         linalg::mat_vec(columns, m, &self.compensated[..m], gradient);
         let sigma_max = values.first().map_or(0.0, |v| v.max(0.0).sqrt());
@@ -1360,12 +1360,12 @@ impl PrioritySolver {
             let mut matrix = [0.0; STACK_GRAM * STACK_GRAM];
             let mut values = [0.0; STACK_GRAM];
             matrix[..m * m].copy_from_slice(gram);
-            linalg::symmetric_eigen(&mut matrix, m, None, &mut values);
+            eigen::symmetric_eigen(&mut matrix, m, None, &mut values);
             values[m - 1]
         } else {
             let mut matrix = gram.to_vec();
             let mut values = vec![0.0; m];
-            linalg::symmetric_eigen(&mut matrix, m, None, &mut values);
+            eigen::symmetric_eigen(&mut matrix, m, None, &mut values);
             values[m - 1]
         };
         smallest.max(0.0).sqrt()
