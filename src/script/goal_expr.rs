@@ -325,6 +325,12 @@ fn verb(op: Op2) -> &'static str {
     }
 }
 
+impl GoalExpr {
+    fn is_negation(&self) -> bool {
+        matches!(&*self.node, Node::Unary(Op1::Neg, _))
+    }
+}
+
 impl fmt::Display for GoalExpr {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match &*self.node {
@@ -333,8 +339,12 @@ impl fmt::Display for GoalExpr {
             Node::Constant(Val::Quat(q)) => write!(f, "{}", fmt_quat(*q)),
             Node::Position(name) => write!(f, "sensor(\"{name}\")"),
             Node::Orientation(name) => write!(f, "sensor(\"{name}\").orientation"),
-            Node::Unary(Op1::Neg, a) => write!(f, "-({a})"),
-            Node::Unary(op @ (Op1::X | Op1::Y | Op1::Z), a) => write!(f, "({a}).{}", op.name()),
+            // Infix operations print their own parentheses, and calls and sensors need none; only a
+            // negation inside a negation or a field needs them.
+            Node::Unary(Op1::Neg, a) if a.is_negation() => write!(f, "-({a})"),
+            Node::Unary(Op1::Neg, a) => write!(f, "-{a}"),
+            Node::Unary(op @ (Op1::X | Op1::Y | Op1::Z), a) if a.is_negation() => write!(f, "({a}).{}", op.name()),
+            Node::Unary(op @ (Op1::X | Op1::Y | Op1::Z), a) => write!(f, "{a}.{}", op.name()),
             Node::Unary(op, a) => write!(f, "{}({a})", op.name()),
             Node::Binary(op, a, b) if op.infix() => write!(f, "({a} {} {b})", op.name()),
             Node::Binary(op, a, b) => write!(f, "{}({a}, {b})", op.name()),
@@ -661,6 +671,7 @@ mod tests {
         let d = pb - pa;
         assert_eq!(yaw.compile().unwrap().eval(&mut slots, sensors), Ok(Val::Number((-d.x).atan2(d.y))));
         assert_eq!(mid.to_string(), "(sensor(\"A\") + ((sensor(\"B\") - sensor(\"A\")) * 0.5))");
+        assert_eq!(yaw.to_string(), "atan(-(sensor(\"B\") - sensor(\"A\")).x, (sensor(\"B\") - sensor(\"A\")).y)");
     }
 
     #[test]
