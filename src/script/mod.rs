@@ -91,7 +91,7 @@ pub mod watch;
 pub use budget::Callback;
 pub use outbox::{OscOutgoing, OscValue, MAX_OSC_PER_FRAME};
 pub use registry::MissingCount;
-pub use watch::{LiveRecipe, RecipeWatcher, ReloadOutcome};
+pub use watch::{LiveRecipe, RecipeWatcher, ReloadOutcome, WatchError};
 
 use crate::frame::SensorFrame;
 use crate::skeleton::Skeleton;

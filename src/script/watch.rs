@@ -15,7 +15,7 @@
 use super::{Callback, Recipe, RecipeError};
 use crate::skeleton::Skeleton;
 use crate::tasks::TaskSet;
-use notify_debouncer_mini::notify::{RecommendedWatcher, RecursiveMode};
+use notify_debouncer_mini::notify::{self, RecommendedWatcher, RecursiveMode};
 use notify_debouncer_mini::{new_debouncer, DebounceEventResult, DebouncedEventBatch, Debouncer};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -37,6 +37,15 @@ fn watch_key(file: &Path) -> Option<(PathBuf, PathBuf)> {
     Some((dir.clone(), dir.join(name)))
 }
 
+/// Why a recipe's files cannot be watched; the watcher's own error is the source.
+#[derive(Debug, thiserror::Error)]
+pub enum WatchError {
+    #[error("cannot watch the recipe's files")]
+    Start(#[source] notify::Error),
+    #[error("cannot watch {}", .0.display())]
+    Folder(PathBuf, #[source] notify::Error),
+}
+
 /// Watches the folders of a set of files and reports when one of the files changed.
 pub struct RecipeWatcher {
     debouncer: Debouncer<RecommendedWatcher>,
@@ -52,16 +61,16 @@ impl std::fmt::Debug for RecipeWatcher {
 }
 
 impl RecipeWatcher {
-    pub fn new(files: &[PathBuf]) -> Result<Self, String> {
+    pub fn new(files: &[PathBuf]) -> Result<Self, WatchError> {
         let (tx, rx) = channel();
-        let debouncer = new_debouncer(DEBOUNCE, tx).map_err(|e| format!("cannot watch the recipe's files: {e}"))?;
+        let debouncer = new_debouncer(DEBOUNCE, tx).map_err(WatchError::Start)?;
         let mut w = RecipeWatcher { debouncer, events: rx, files: HashSet::new(), dirs: Vec::new() };
         w.set_files(files)?;
         Ok(w)
     }
 
     /// Replaces the watched files (after a reload, whose imports may differ).
-    pub fn set_files(&mut self, files: &[PathBuf]) -> Result<(), String> {
+    pub fn set_files(&mut self, files: &[PathBuf]) -> Result<(), WatchError> {
         let mut wanted_dirs = Vec::new();
         self.files.clear();
         for f in files {
@@ -83,7 +92,7 @@ impl RecipeWatcher {
                 self.debouncer
                     .watcher()
                     .watch(&dir, RecursiveMode::NonRecursive)
-                    .map_err(|e| format!("cannot watch {}: {e}", dir.display()))?;
+                    .map_err(|e| WatchError::Folder(dir.clone(), e))?;
                 self.dirs.push(dir);
             }
         }
@@ -91,7 +100,7 @@ impl RecipeWatcher {
     }
 
     /// Adds one file (and its folder) to the watched set.
-    pub fn add_file(&mut self, file: &Path) -> Result<(), String> {
+    pub fn add_file(&mut self, file: &Path) -> Result<(), WatchError> {
         let mut files: Vec<PathBuf> = self.files.iter().cloned().collect();
         files.push(file.to_path_buf());
         self.set_files(&files)
@@ -142,7 +151,11 @@ impl LiveRecipe {
     /// Wraps a loaded recipe; with `watch`, starts watching its files.
     pub fn new(recipe: Recipe, watch: bool) -> Result<Self, RecipeError> {
         let watcher = if watch {
-            Some(RecipeWatcher::new(recipe.files()).map_err(|m| RecipeError::new(recipe.path(), None, None, m))?)
+            // A recipe error carries a message, not a source: the watcher's cause goes into it.
+            Some(RecipeWatcher::new(recipe.files()).map_err(|e| {
+                let cause = std::error::Error::source(&e).map(|c| format!(": {c}")).unwrap_or_default();
+                RecipeError::new(recipe.path(), None, None, format!("{e}{cause}"))
+            })?)
         } else {
             None
         };

@@ -98,7 +98,8 @@ impl ViewerServer {
                     accept_loop(&server, &shared2, &dirs, video.as_deref());
                 }
                 Err(e) => {
-                    let _ = tx.send(Err(anyhow::anyhow!("viewer: cannot listen on {addr}: {e}")));
+                    let _ =
+                        tx.send(Err(anyhow::Error::from_boxed(e).context(format!("viewer: cannot listen on {addr}"))));
                 }
             }
         })?;
