@@ -169,6 +169,33 @@ fn load_err(lang: Language, source: &str) -> RecipeError {
     e
 }
 
+// ----- goal expressions -------------------------------------------------------------------------
+
+#[test]
+fn goal_expressions_cannot_grow_without_end() {
+    // Compiling, printing and dropping an expression recurse over it: a chain nested in a loop, or
+    // one doubled by sharing, must be refused where it is built, not overflow the stack later.
+    let cases = [
+        (
+            "let e = sensor(\"LHAND\");\nfor i in 0..1000 { e = e + sensor(\"LHAND\"); }",
+            "local e = primo.sensor(\"LHAND\")\nfor i = 1, 1000 do e = e + primo.sensor(\"LHAND\") end",
+            "nests more than 256 operations deep",
+        ),
+        (
+            "let e = sensor(\"LHAND\");\nfor i in 0..64 { e = e + e; }",
+            "local e = primo.sensor(\"LHAND\")\nfor i = 1, 64 do e = e + e end",
+            "more than 20000 operations written out",
+        ),
+    ];
+    for (rhai, lua, needle) in cases {
+        for (lang, src) in [(Language::Rhai, rhai), (Language::Lua, lua)] {
+            let e = load_err(lang, src);
+            contains(&e, needle);
+            assert_eq!(e.line, Some(2), "{lang}: {e}");
+        }
+    }
+}
+
 // ----- files and programs ----------------------------------------------------------------------
 
 #[test]

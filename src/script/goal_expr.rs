@@ -32,6 +32,13 @@ use std::sync::Arc;
 /// Largest number of steps one compiled expression may have: a recipe builds goals from a handful
 /// of operations, and this stops a loop from building one without end.
 const MAX_STEPS: usize = 4096;
+/// Largest nesting depth of an expression. Compiling, printing and dropping an expression recurse
+/// over its nodes, so a recipe (untrusted code) that nests one inside the next in a loop would
+/// otherwise overflow the stack; goals nest a dozen levels deep.
+const MAX_DEPTH: u32 = 256;
+/// Largest number of nodes an expression has written out, sharing expanded: `e = e + e` ten times
+/// is 2 047 nodes but only 11 objects, and its text (for `primo check`) has every one of them.
+const MAX_WRITTEN_NODES: u64 = 20_000;
 
 /// What an expression evaluates to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -210,6 +217,10 @@ enum Node {
 pub struct GoalExpr {
     node: Arc<Node>,
     kind: ExprKind,
+    /// Nesting depth (a sensor or a constant is 1) and nodes written out, bounded by [`MAX_DEPTH`]
+    /// and [`MAX_WRITTEN_NODES`].
+    depth: u32,
+    written: u64,
 }
 
 /// Two expressions are equal when they are the same expression (the same nodes), which is what the
@@ -221,22 +232,35 @@ impl PartialEq for GoalExpr {
 }
 
 impl GoalExpr {
-    fn new(node: Node, kind: ExprKind) -> GoalExpr {
-        GoalExpr { node: Arc::new(node), kind }
+    /// A leaf: a sensor or a constant.
+    fn leaf(node: Node, kind: ExprKind) -> GoalExpr {
+        GoalExpr { node: Arc::new(node), kind, depth: 1, written: 1 }
+    }
+    /// A node over `children`, refused when it would be deeper or larger than the bounds.
+    fn node(node: Node, kind: ExprKind, children: &[&GoalExpr]) -> Result<GoalExpr, String> {
+        let depth = 1 + children.iter().map(|c| c.depth).max().unwrap_or(0);
+        let written = children.iter().fold(1u64, |n, c| n.saturating_add(c.written));
+        if depth > MAX_DEPTH {
+            return Err(format!("the expression nests more than {MAX_DEPTH} operations deep"));
+        }
+        if written > MAX_WRITTEN_NODES {
+            return Err(format!("the expression has more than {MAX_WRITTEN_NODES} operations written out"));
+        }
+        Ok(GoalExpr { node: Arc::new(node), kind, depth, written })
     }
     pub fn kind(&self) -> ExprKind {
         self.kind
     }
     /// A sensor's position.
     pub fn sensor_position(name: &str) -> GoalExpr {
-        GoalExpr::new(Node::Position(name.to_string()), ExprKind::Vec3)
+        GoalExpr::leaf(Node::Position(name.to_string()), ExprKind::Vec3)
     }
     /// A sensor's rotation.
     pub fn sensor_orientation(name: &str) -> GoalExpr {
-        GoalExpr::new(Node::Orientation(name.to_string()), ExprKind::Quat)
+        GoalExpr::leaf(Node::Orientation(name.to_string()), ExprKind::Quat)
     }
     fn constant(v: Val) -> GoalExpr {
-        GoalExpr::new(Node::Constant(v), v.kind())
+        GoalExpr::leaf(Node::Constant(v), v.kind())
     }
 
     /// The operand a script value stands for in an expression: an expression, a sensor (its
@@ -260,7 +284,7 @@ impl GoalExpr {
 
     pub(crate) fn unary(op: Op1, a: GoalExpr) -> Result<GoalExpr, String> {
         match op.result(a.kind) {
-            Some(kind) => Ok(GoalExpr::new(Node::Unary(op, a), kind)),
+            Some(kind) => GoalExpr::node(Node::Unary(op, a.clone()), kind, &[&a]),
             None if matches!(op, Op1::X | Op1::Y | Op1::Z) => {
                 Err(format!("{} has no field '{}' (only a vec3 expression has x, y, z)", a.kind.describe(), op.name()))
             }
@@ -269,7 +293,7 @@ impl GoalExpr {
     }
     pub(crate) fn binary(op: Op2, a: GoalExpr, b: GoalExpr) -> Result<GoalExpr, String> {
         match op.result(a.kind, b.kind) {
-            Some(kind) => Ok(GoalExpr::new(Node::Binary(op, a, b), kind)),
+            Some(kind) => GoalExpr::node(Node::Binary(op, a.clone(), b.clone()), kind, &[&a, &b]),
             None if op.infix() => {
                 Err(format!("cannot {} {} and {} in an expression", verb(op), a.kind.describe(), b.kind.describe()))
             }
@@ -283,7 +307,7 @@ impl GoalExpr {
     }
     fn vec3(x: GoalExpr, y: GoalExpr, z: GoalExpr) -> Result<GoalExpr, String> {
         if [&x, &y, &z].iter().all(|e| e.kind == ExprKind::Number) {
-            Ok(GoalExpr::new(Node::Vec3(x, y, z), ExprKind::Vec3))
+            GoalExpr::node(Node::Vec3(x.clone(), y.clone(), z.clone()), ExprKind::Vec3, &[&x, &y, &z])
         } else {
             Err(format!(
                 "vec3: x, y and z must be numbers, got {}, {} and {}",
@@ -296,7 +320,7 @@ impl GoalExpr {
     fn lerp(a: GoalExpr, b: GoalExpr, t: GoalExpr) -> Result<GoalExpr, String> {
         if a.kind == b.kind && t.kind == ExprKind::Number {
             let kind = a.kind;
-            Ok(GoalExpr::new(Node::Lerp(a, b, t), kind))
+            GoalExpr::node(Node::Lerp(a.clone(), b.clone(), t.clone()), kind, &[&a, &b, &t])
         } else {
             Err(format!(
                 "lerp: a and b must be of one kind and t a number, got {}, {} and {}",
@@ -672,6 +696,33 @@ mod tests {
         assert_eq!(yaw.compile().unwrap().eval(&mut slots, sensors), Ok(Val::Number((-d.x).atan2(d.y))));
         assert_eq!(mid.to_string(), "(sensor(\"A\") + ((sensor(\"B\") - sensor(\"A\")) * 0.5))");
         assert_eq!(yaw.to_string(), "atan(-(sensor(\"B\") - sensor(\"A\")).x, (sensor(\"B\") - sensor(\"A\")).y)");
+    }
+
+    #[test]
+    fn deep_or_huge_expressions_are_refused_when_built() {
+        let mut deep = GoalExpr::sensor_position("A");
+        let mut refused = None;
+        for i in 0..1000 {
+            match GoalExpr::binary(Op2::Add, deep.clone(), GoalExpr::sensor_position("A")) {
+                Ok(e) => deep = e,
+                Err(m) => {
+                    refused = Some((i, m));
+                    break;
+                }
+            }
+        }
+        let (i, m) = refused.expect("a chain of 1000 additions is refused");
+        assert_eq!(i as u32, MAX_DEPTH - 1);
+        assert!(m.contains("nests more than 256"), "{m}");
+        // Doubling by sharing: shallow, but its text would have 2^k nodes.
+        let mut doubled = GoalExpr::sensor_position("A");
+        let mut steps = 0;
+        while let Ok(e) = GoalExpr::binary(Op2::Add, doubled.clone(), doubled.clone()) {
+            doubled = e;
+            steps += 1;
+        }
+        assert_eq!(steps, 13, "2^14 - 1 = 16383 written nodes fit, 2^15 - 1 do not");
+        assert_eq!(doubled.compile().unwrap().steps.len(), 14, "one step per doubling");
     }
 
     #[test]
