@@ -515,7 +515,6 @@ const CALLBACK_RHAI: &str = r#"
     position("l_wrist", #{ name: "probe", goal_ramp: 0.05 });
     position("r_wrist", #{ name: "r" });
     orientation("skullbase", #{ name: "head" });
-    log("(sensor(\"RHAND\") - sensor(\"LHAND\"))");
     fn on_frame(frame) {
         let a = frame.sensor("LHAND");
         let b = frame.sensor("RHAND");
@@ -534,7 +533,6 @@ const CALLBACK_LUA: &str = r#"
     p.position("l_wrist", { name = "probe", goal_ramp = 0.05 })
     p.position("r_wrist", { name = "r" })
     p.orientation("skullbase", { name = "head" })
-    p.log('(sensor("RHAND") - sensor("LHAND"))')
     function on_frame(frame)
       local a, b, h = frame.sensor("LHAND"), frame.sensor("RHAND"), frame.orientation("HEAD")
       if a == nil or b == nil or h == nil then return end
@@ -562,7 +560,7 @@ fn goal_expressions_give_the_bits_of_the_callback_that_computes_them() {
         assert!(same, "frame {i}: the declared goals and the callback's give different postures");
     }
     assert_eq!(declared.probe, callback.probe);
-    assert_eq!(declared.logs, callback.logs);
+    // `both` checked that Lua prints the expression as Rhai does.
     assert_eq!(declared.logs, ["(sensor(\"RHAND\") - sensor(\"LHAND\"))".to_string()]);
     // Held, not released: the goal stays active while its sensor is missing (a sensor(name) goal
     // would ramp out, see the test above), and the frames are counted.

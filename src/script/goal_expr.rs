@@ -333,10 +333,15 @@ impl GoalExpr {
 
     /// The compiled program of this expression, ready to evaluate every frame.
     pub(crate) fn compile(&self) -> Result<Arc<Program>, String> {
-        let mut c =
-            Compiler { steps: Vec::new(), slots: HashMap::new(), computed: HashMap::new(), sensors: Vec::new() };
+        let mut c = Compiler {
+            steps: Vec::new(),
+            slots: HashMap::new(),
+            computed: HashMap::new(),
+            constants: Vec::new(),
+            sensors: Vec::new(),
+        };
         c.visit(self)?;
-        Ok(Arc::new(Program { steps: c.steps, sensors: c.sensors, text: self.to_string() }))
+        Ok(Arc::new(Program { steps: c.steps, constants: c.constants, sensors: c.sensors, source: self.clone() }))
     }
 }
 
@@ -424,22 +429,12 @@ pub(crate) fn build_call(a: &Args) -> Option<HostResult> {
     })
 }
 
-/// One step of a compiled program: computes the slot of its own index from earlier slots.
-#[derive(Debug, Clone, Copy)]
-enum Step {
-    Constant(Val),
-    Position(usize),
-    Orientation(usize),
-    Unary(Op1, usize),
-    Binary(Op2, usize, usize),
-    Vec3(usize, usize, usize),
-    Lerp(usize, usize, usize),
-}
-
-/// What a step computes, for finding the same computation twice (`d.x` written twice is two nodes
-/// but one step; a constant is never looked up, its bits are its own).
+/// One step of a compiled program: computes the slot of its own index from earlier slots. A
+/// constant is an index into the program's constants, so that a step is also the key that finds
+/// the same computation twice (`d.x` written twice is two nodes but one step).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-enum StepKey {
+enum Step {
+    Constant(usize),
     Position(usize),
     Orientation(usize),
     Unary(Op1, usize),
@@ -453,7 +448,8 @@ struct Compiler {
     /// Slot of each node already compiled (by address: shared subexpressions once).
     slots: HashMap<*const Node, usize>,
     /// Slot of each computation already compiled (the same operation on the same slots once).
-    computed: HashMap<StepKey, usize>,
+    computed: HashMap<Step, usize>,
+    constants: Vec<Val>,
     sensors: Vec<String>,
 }
 
@@ -464,7 +460,10 @@ impl Compiler {
             return Ok(slot);
         }
         let step = match &*e.node {
-            Node::Constant(v) => Step::Constant(*v),
+            Node::Constant(v) => {
+                self.constants.push(*v);
+                Step::Constant(self.constants.len() - 1)
+            }
             Node::Position(name) => Step::Position(self.sensor(name)),
             Node::Orientation(name) => Step::Orientation(self.sensor(name)),
             Node::Unary(op, a) => Step::Unary(*op, self.visit(a)?),
@@ -481,16 +480,7 @@ impl Compiler {
                 Step::Lerp(a, b, self.visit(t)?)
             }
         };
-        let computation = match step {
-            Step::Constant(_) => None,
-            Step::Position(s) => Some(StepKey::Position(s)),
-            Step::Orientation(s) => Some(StepKey::Orientation(s)),
-            Step::Unary(op, a) => Some(StepKey::Unary(op, a)),
-            Step::Binary(op, a, b) => Some(StepKey::Binary(op, a, b)),
-            Step::Vec3(x, y, z) => Some(StepKey::Vec3(x, y, z)),
-            Step::Lerp(a, b, t) => Some(StepKey::Lerp(a, b, t)),
-        };
-        if let Some(&slot) = computation.as_ref().and_then(|c| self.computed.get(c)) {
+        if let Some(&slot) = self.computed.get(&step) {
             self.slots.insert(key, slot);
             return Ok(slot);
         }
@@ -500,9 +490,7 @@ impl Compiler {
         self.steps.push(step);
         let slot = self.steps.len() - 1;
         self.slots.insert(key, slot);
-        if let Some(c) = computation {
-            self.computed.insert(c, slot);
-        }
+        self.computed.insert(step, slot);
         Ok(slot)
     }
     fn sensor(&mut self, name: &str) -> usize {
@@ -516,21 +504,23 @@ impl Compiler {
     }
 }
 
-/// A compiled expression: its steps in evaluation order (the last one is the result) and the
-/// sensors it reads.
+/// A compiled expression: its steps in evaluation order (the last one is the result), their
+/// constants and the sensors it reads.
 #[derive(Debug)]
 pub(crate) struct Program {
     steps: Vec<Step>,
+    constants: Vec<Val>,
     sensors: Vec<String>,
-    /// The expression as the recipe wrote it, for `primo check`.
-    text: String,
+    /// The expression it was compiled from, printed by `primo check` (only then).
+    source: GoalExpr,
 }
 
 /// Why a program gave no value this frame.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum NoValue {
-    /// This sensor (the first one found missing) has no valid sample.
-    Missing(String),
+    /// The sensor of this index in [`Program::sensors`] (the first one found missing) has no
+    /// valid sample.
+    Missing(usize),
     /// A helper refused its input (a zero axis, a zero vector to normalise) or the result is not
     /// finite.
     Invalid,
@@ -540,8 +530,8 @@ impl Program {
     pub(crate) fn sensors(&self) -> &[String] {
         &self.sensors
     }
-    pub(crate) fn text(&self) -> &str {
-        &self.text
+    pub(crate) fn text(&self) -> String {
+        self.source.to_string()
     }
 
     /// Evaluates the program. `read(name, kind)` reads a sensor from the frame: its position
@@ -555,13 +545,13 @@ impl Program {
         slots.clear();
         for step in &self.steps {
             let v = match *step {
-                Step::Constant(v) => v,
+                Step::Constant(c) => self.constants[c],
                 Step::Position(s) => read(&self.sensors[s], ExprKind::Vec3)
                     .filter(|v| matches!(v, Val::Vec3(_)))
-                    .ok_or_else(|| NoValue::Missing(self.sensors[s].clone()))?,
+                    .ok_or(NoValue::Missing(s))?,
                 Step::Orientation(s) => read(&self.sensors[s], ExprKind::Quat)
                     .filter(|v| matches!(v, Val::Quat(_)))
-                    .ok_or_else(|| NoValue::Missing(self.sensors[s].clone()))?,
+                    .ok_or(NoValue::Missing(s))?,
                 Step::Unary(op, a) => unary(op, slots[a]).ok_or(NoValue::Invalid)?,
                 Step::Binary(op, a, b) => binary(op, slots[a], slots[b]).ok_or(NoValue::Invalid)?,
                 Step::Vec3(x, y, z) => match (slots[x], slots[y], slots[z]) {
@@ -729,7 +719,7 @@ mod tests {
     fn missing_sensors_and_refused_inputs_give_no_value() {
         let c = GoalExpr::sensor_position("C");
         let p = GoalExpr::binary(Op2::Add, GoalExpr::sensor_position("A"), c).unwrap().compile().unwrap();
-        assert_eq!(p.eval(&mut Vec::new(), sensors), Err(NoValue::Missing("C".into())));
+        assert_eq!(p.eval(&mut Vec::new(), sensors), Err(NoValue::Missing(1)));
         let zero = GoalExpr::binary(Op2::Sub, GoalExpr::sensor_position("A"), GoalExpr::sensor_position("A")).unwrap();
         let q = GoalExpr::binary(Op2::AxisAngle, zero.clone(), GoalExpr::constant(Val::Number(1.0))).unwrap();
         assert_eq!(q.compile().unwrap().eval(&mut Vec::new(), sensors), Err(NoValue::Invalid));

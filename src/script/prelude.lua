@@ -127,19 +127,20 @@ Expr.__index = Sensor.__index
 Expr.__newindex = function() error("expressions are read-only", 2) end
 Expr.__tostring = fast.expr_text
 -- The math library on a sensor(name) value or an expression builds an expression too.
+-- Fixed arities (these functions ignore further arguments) and numbers first: callbacks call
+-- them every frame.
 for _, name in ipairs({ "sqrt", "sin", "cos", "tan", "asin", "acos", "abs" }) do
   local raw = math[name]
-  math[name] = function(x, ...)
-    if type(x) ~= "number" and symbolic(x) then return expr_op(name, x) end
-    return raw(x, ...)
+  math[name] = function(x)
+    if type(x) == "number" or not symbolic(x) then return raw(x) end
+    return expr_op(name, x)
   end
 end
 local raw_atan = math.atan
-math.atan = function(y, x, ...)
-  if type(y) ~= "number" or (x ~= nil and type(x) ~= "number") then
-    if symbolic(y) or symbolic(x) then return expr_op("atan", y, x) end
-  end
-  return raw_atan(y, x, ...)
+math.atan = function(y, x)
+  if type(y) == "number" and (x == nil or type(x) == "number") then return raw_atan(y, x) end
+  if symbolic(y) or symbolic(x) then return expr_op("atan", y, x) end
+  return raw_atan(y, x)
 end
 
 local raw_vec3 = primo.vec3

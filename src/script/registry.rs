@@ -172,6 +172,19 @@ struct Entry {
     last_goal_frame: Option<u64>,
 }
 
+impl Entry {
+    /// Records that the session's task `h` got a computed goal on frame `frame` (by a callback's
+    /// `set_goal` or an expression). A goal that comes back after frames without one (the sensors
+    /// it is computed from were missing) blends in over `goal_ramp` from where the effector is.
+    fn goal_set(&mut self, set: &mut TaskSet, h: TaskHandle, frame: u64) {
+        let skipped = self.last_goal_frame.is_some_and(|f| frame > f + 1);
+        if skipped && self.goal_ramp_s > 0.0 {
+            set.blend_goal(h, self.goal_ramp_s);
+        }
+        self.last_goal_frame = Some(frame);
+    }
+}
+
 /// Per-constraint count of frames whose goal sensor was missing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MissingCount {
@@ -360,13 +373,7 @@ impl Registry {
                     if let (Some(h), Some(set)) = (entry.handle, session.as_deref_mut()) {
                         apply(set, h, &change, missing);
                         if let (Change::Goal(_), Some(frame)) = (&change, frames_seen) {
-                            // A goal that comes back after frames without one (the recipe computes it
-                            // from sensors that were missing) blends in from where the effector is.
-                            let skipped = entry.last_goal_frame.is_some_and(|f| frame > f + 1);
-                            if skipped && entry.goal_ramp_s > 0.0 {
-                                set.blend_goal(h, entry.goal_ramp_s);
-                            }
-                            entry.last_goal_frame = Some(frame);
+                            entry.goal_set(set, h, frame);
                         }
                     }
                     if change == Change::Remove {
@@ -469,14 +476,9 @@ impl Registry {
                             continue;
                         }
                     };
-                    // As a callback's `set_goal` is committed (see `commit`), blending in after
-                    // frames without a goal.
+                    // As a callback's `set_goal` is committed (see `commit`).
                     apply(tasks, h, &Change::Goal(goal), false);
-                    let skipped = e.last_goal_frame.is_some_and(|f| frame_no > f + 1);
-                    if skipped && e.goal_ramp_s > 0.0 {
-                        tasks.blend_goal(h, e.goal_ramp_s);
-                    }
-                    e.last_goal_frame = Some(frame_no);
+                    e.goal_set(tasks, h, frame_no);
                 }
                 None => {}
             }
