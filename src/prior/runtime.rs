@@ -441,6 +441,10 @@ impl PriorRuntime {
             }
         }
         let root = targets.body;
+        // A sensor on the body root's own segment places the root: the root's goals are left out
+        // then (see `sensed_on_root`).
+        let root_enabled =
+            !sensed.iter().any(|(e, goal_m, _)| goal_m.is_some() && sensed_on_root(skeleton, locked, e, root));
         // The body root, placed in the heading frame.
         let s = targets.root_slot;
         let origin = layout.origin(&self.poses);
@@ -465,31 +469,32 @@ impl PriorRuntime {
                     *g = goal;
                 }
                 for h in [a, b] {
-                    let changed = tasks.get(h).is_some_and(|t| t.priority != pose_level || t.weight != request.weight);
+                    let changed = tasks.get(h).is_some_and(|t| {
+                        t.priority != pose_level || t.weight != request.weight || t.enabled != root_enabled
+                    });
                     if let (true, Some(t)) = (changed, tasks.get_mut(h)) {
                         t.priority = pose_level;
                         t.weight = request.weight;
+                        t.enabled = root_enabled;
                     }
                 }
             }
             None => {
-                let a = tasks.insert(
-                    Task::new(TaskKind::position(root, DVec3::ZERO, goal_m))
-                        .with_name("prior:root_position")
-                        .with_priority(pose_level)
-                        .with_weight(request.weight)
-                        .with_tolerance(POSE_TOLERANCE)
-                        .with_max_step(ROOT_POSITION_STEP_M),
-                );
-                let b = tasks.insert(
-                    Task::new(TaskKind::Orientation { effector: root, goal })
-                        .with_name("prior:root_orientation")
-                        .with_priority(pose_level)
-                        .with_weight(request.weight)
-                        .with_tolerance(POSE_TOLERANCE)
-                        .with_max_step(ROOT_ORIENTATION_STEP_RAD),
-                );
-                self.root_tasks = Some((a, b));
+                let mut position = Task::new(TaskKind::position(root, DVec3::ZERO, goal_m))
+                    .with_name("prior:root_position")
+                    .with_priority(pose_level)
+                    .with_weight(request.weight)
+                    .with_tolerance(POSE_TOLERANCE)
+                    .with_max_step(ROOT_POSITION_STEP_M);
+                let mut orientation = Task::new(TaskKind::Orientation { effector: root, goal })
+                    .with_name("prior:root_orientation")
+                    .with_priority(pose_level)
+                    .with_weight(request.weight)
+                    .with_tolerance(POSE_TOLERANCE)
+                    .with_max_step(ROOT_ORIENTATION_STEP_RAD);
+                position.enabled = root_enabled;
+                orientation.enabled = root_enabled;
+                self.root_tasks = Some((tasks.insert(position), tasks.insert(orientation)));
             }
         }
         if request.contacts {
@@ -610,6 +615,39 @@ impl PriorRuntime {
         out.dedup_by(|a, b| a.0 == b.0);
         out
     }
+}
+
+/// Whether the sensed effector `e` moves with the body root `root` alone: it is the root itself, or
+/// hangs from it through joints that cannot move (locked, or without degrees of freedom), with the
+/// effector's own joint counted too unless the point is at its origin. A hip marker on the pelvis
+/// segment (`right_side`) or a pelvis tracker (`six_point`) is one.
+///
+/// Why the prior's root goals are left out then: the sensor already places the root, and what it
+/// leaves free (the pelvis's turn about the marker) is decided by the other sensors through the
+/// spine and legs. The predicted tilt fought them there: on `right_side`, leave-one-subject-out over
+/// the corpus, the root goals made the solve jitter up to 3.2 times the truth's (1.65 without them)
+/// at a worse MPJPE (23.13 against 21.52 cm; docs/prior.md, "The body root's goals"). Where no
+/// sensor is on the root (head and hand trackers) the goals are what places the pelvis, and they
+/// stay.
+fn sensed_on_root(skeleton: &Skeleton, locked: &[bool], e: &Effector, root: usize) -> bool {
+    let immovable = |j: usize| skeleton.joint(j).dofs.is_empty() || locked.get(j).copied().unwrap_or(false);
+    if e.joint == root {
+        return true;
+    }
+    if e.offset_m != DVec3::ZERO && !immovable(e.joint) {
+        return false;
+    }
+    let mut j = skeleton.joint(e.joint).parent;
+    while let Some(k) = j {
+        if k == root {
+            return true;
+        }
+        if !immovable(k) {
+            return false;
+        }
+        j = skeleton.joint(k).parent;
+    }
+    false
 }
 
 /// Marks in `free` the joints whose motion changes no active constraint of `tasks` except the
@@ -922,6 +960,48 @@ mod tests {
         let request = PriorRequest { contacts: false, ..PriorRequest::default() };
         prior.update(&s, &mut tasks, &mut posture, &locked, 1.0 / 60.0, s.up, &request).expect("update");
         assert!(tasks.find("prior:left_foot").is_none() && tasks.find("prior:right_foot").is_none());
+    }
+
+    /// The body root's goals stand aside while a sensor on the root's own segment places it (a hip
+    /// marker, a pelvis tracker), and are back when that sensor's sample is missing.
+    #[test]
+    fn the_root_goals_stand_aside_for_a_sensor_on_the_root() {
+        let s = default_humanoid().expect("humanoid");
+        let clip = motion(&s, 300);
+        let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        let root = joint(&s, "humanoid_root");
+        let effector = |name: &str, offset_m: DVec3| Effector { joint: joint(&s, name), offset_m, orientation: false };
+        assert!(sensed_on_root(&s, &locked, &effector("humanoid_root", DVec3::X), root));
+        assert!(sensed_on_root(&s, &locked, &effector("r_hip", DVec3::ZERO), root));
+        // Off the hip joint's origin, the thigh's own rotation moves the point.
+        assert!(!sensed_on_root(&s, &locked, &effector("r_hip", DVec3::new(0.0, -0.1, 0.0)), root));
+        for name in ["r_knee", "skullbase", "l_wrist"] {
+            assert!(!sensed_on_root(&s, &locked, &effector(name, DVec3::ZERO), root), "{name}");
+        }
+
+        let root_goals_enabled = |tasks: &TaskSet| {
+            ["prior:root_position", "prior:root_orientation"]
+                .map(|name| tasks.find(name).and_then(|h| tasks.get(h)).map(|t| t.enabled).expect(name))
+        };
+        let truth = &clip[170];
+        let mut tasks = trackers(&s, truth);
+        let mut posture = truth.clone();
+        let request = PriorRequest::default();
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &request).expect("update");
+        assert_eq!(root_goals_enabled(&tasks), [true, true], "head and hands leave the root to the prior");
+
+        let mut fk = FkBuffer::new(&s);
+        forward_kinematics(&s, truth, &mut fk);
+        let hip = joint(&s, "r_hip");
+        let marker =
+            tasks.insert(Task::new(TaskKind::position(hip, DVec3::ZERO, fk.joint_position(hip))).with_priority(1));
+        prior.update(&s, &mut tasks, &mut posture, &locked, 1.0 / 60.0, s.up, &request).expect("update");
+        assert_eq!(root_goals_enabled(&tasks), [false, false], "the hip marker places the root");
+
+        tasks.get_mut(marker).expect("marker").goal_missing = true;
+        prior.update(&s, &mut tasks, &mut posture, &locked, 2.0 / 60.0, s.up, &request).expect("update");
+        assert_eq!(root_goals_enabled(&tasks), [true, true], "a missing hip marker places nothing");
     }
 
     /// The legs under head and hand trackers take the prediction in the posture the solve starts from,
