@@ -19,9 +19,10 @@ position("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolera
 
 // With a pose prior (primo run/eval --prior FILE; see docs/prior.md), what the trackers leave free
 // comes from real motion, on levels below every sensor. Without --prior this line does nothing.
-// free_joints: false: with these four markers the joints no sensor depends on are both arms and the
-// left leg, and the prediction of the arms from trunk markers jumps; set directly, it doubled the
-// jitter on punches and worsened ballet (docs/prior.md), so the attraction alone pulls them.
-prior(#{ free_joints: false });
+// free_spread: 15: with these four markers the joints no sensor depends on are both arms and the
+// left leg. Trunk markers say little about the arms, so the neighbours disagree there, and a joint
+// set to their blend jumps with it; each free joint takes the prediction in full only where the
+// neighbours agree within about 15 degrees (docs/prior.md, section j).
+prior(#{ free_spread: 15 });
 
 posture("neutral", 0.05);

@@ -136,6 +136,13 @@ fn the_recipe_call_is_checked_and_read() {
     assert!(!r.solver_options().prior.clone().expect("prior asked for").free_joints);
     let e = load(r#"prior(#{ free_joints: 1 });"#, Language::Rhai).expect_err("not a boolean");
     assert!(e.to_string().contains("true or false"), "{e}");
+    assert_eq!(p.free_spread_rad, 0.0, "the whole prediction by default");
+    let lua = Recipe::load_str("primo.prior({ free_spread = 15 })", Language::Lua, Path::new("t.lua"), &s, &[])
+        .expect("loads");
+    let p = lua.solver_options().prior.clone().expect("prior asked for");
+    assert!((p.free_spread_rad - 15f64.to_radians()).abs() < 1e-15, "degrees in the recipe: {}", p.free_spread_rad);
+    let e = load(r#"prior(#{ free_spread: -1 });"#, Language::Rhai).expect_err("negative");
+    assert!(e.to_string().contains("degrees from 0 to 180"), "{e}");
     let e = load(r#"prior(#{ prioriti: 3 });"#, Language::Rhai).expect_err("typo");
     assert!(e.to_string().contains("did you mean 'priority'"), "{e}");
     let e = load(r#"prior(#{ model: "gaussian" });"#, Language::Rhai).expect_err("model");

@@ -47,6 +47,10 @@ pub struct PriorRequest {
     /// Set the joints no other constraint depends on to the prediction before the solve
     /// ([`free_joints`]); otherwise only the attraction pulls them.
     pub free_joints: bool,
+    /// With `free_joints`: where the prediction is unsure, a free joint takes only a share of it.
+    /// The share is `exp(-(s / free_spread_rad)^2)`, with `s` the spread of the blended angle (see
+    /// [`agreed_share`]). 0: the whole prediction, however unsure.
+    pub free_spread_rad: f64,
 }
 
 impl Default for PriorRequest {
@@ -58,6 +62,7 @@ impl Default for PriorRequest {
             smoothing_hz: 4.0,
             contacts: true,
             free_joints: true,
+            free_spread_rad: 0.0,
         }
     }
 }
@@ -417,6 +422,7 @@ impl PriorRuntime {
             let change =
                 if angle { wrap_angle(y[slot + 1].atan2(y[slot]) - posture.q[i]) } else { y[slot] - posture.q[i] };
             let (lo, hi) = skeleton.dof(i).limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+            let share = if angle { share * agreed_share(y[slot], y[slot + 1], request.free_spread_rad) } else { share };
             posture.q[i] = (posture.q[i] + share * change).clamp(lo, hi);
             self.reference[i] = posture.q[i];
         }
@@ -615,6 +621,31 @@ impl PriorRuntime {
         out.dedup_by(|a, b| a.0 == b.0);
         out
     }
+}
+
+/// The share of its predicted angle that a free joint takes (`PriorRequest::free_spread_rad`), from
+/// the blended cosine and sine of that angle.
+///
+/// Blending unit vectors shortens them as they disagree. For angles spread as a wrapped normal of
+/// standard deviation `s` the blend's length is `R = exp(-s^2 / 2)`, so `R^(2 / spread^2)` is
+/// `exp(-(s / spread)^2)`: 1 where the neighbours agree, falling off past `spread`. Why: on joints
+/// that the sensors tell little about (the arms under `right_side`'s trunk markers), the neighbours
+/// disagree, and a joint set to their blend jumps with it from frame to frame; joints whose
+/// neighbours agree (the legs of a walk) gain from the prediction (docs/prior.md, section j).
+///
+/// ```
+/// use primo::prior::runtime::agreed_share;
+/// assert_eq!(agreed_share(0.6, 0.8, 0.25), 1.0); // a unit vector: the neighbours agree
+/// let s = 0.25f64; // one spread apart: exp(-1)
+/// let r = (-s * s / 2.0).exp();
+/// assert!((agreed_share(r, 0.0, s) - (-1.0f64).exp()).abs() < 1e-12);
+/// assert_eq!(agreed_share(0.1, 0.0, 0.0), 1.0); // 0: always the whole prediction
+/// ```
+pub fn agreed_share(cos: f64, sin: f64, spread_rad: f64) -> f64 {
+    if spread_rad <= 0.0 {
+        return 1.0;
+    }
+    cos.hypot(sin).min(1.0).powf(2.0 / (spread_rad * spread_rad))
 }
 
 /// Whether the sensed effector `e` moves with the body root `root` alone: it is the root itself, or
@@ -1040,5 +1071,44 @@ mod tests {
         let request = PriorRequest { weight: 0.0, ..PriorRequest::default() };
         prior.update(&s, &mut tasks, &mut still, &locked, 1.0 / 60.0, s.up, &request).expect("update");
         assert_eq!(still, start);
+    }
+
+    /// With `free_spread`, a free joint takes all of a prediction its neighbours agree on, and only a
+    /// share of one they disagree on: here half the database bends the knee 0.8 rad more than the
+    /// other half, under the same trackers.
+    #[test]
+    fn a_free_joint_takes_less_of_a_prediction_its_neighbours_disagree_on() {
+        let s = default_humanoid().expect("humanoid");
+        let knee = dof(&s, "l_knee", 0);
+        let hip = dof(&s, "l_hip", 0);
+        let neutral = Posture::neutral(&s);
+        let (lo, hi) = s.dof(knee).limits.unwrap_or((-1.5, 1.5));
+        let bent = |x: f64| {
+            let mut p = neutral.clone();
+            p.q[knee] = lo + x * (hi - lo);
+            p
+        };
+        let (a, b) = (bent(0.3), bent(0.3 + 0.8 / (hi - lo)));
+        let clip: Vec<Posture> = (0..40).map(|f| if f % 2 == 0 { a.clone() } else { b.clone() }).collect();
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        let all = PriorRequest { model: ModelKind::Knn { k: 40 }, ..PriorRequest::default() };
+        let solve_start = |request: &PriorRequest| {
+            let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
+            let mut tasks = trackers(&s, &a);
+            let mut posture = neutral.clone();
+            prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, request).expect("update");
+            posture
+        };
+        let mean = 0.5 * (a.q[knee] + b.q[knee]);
+        let whole = solve_start(&all);
+        assert!((whole.q[knee] - mean).abs() < 1e-4, "the blend: {} against {mean}", whole.q[knee]);
+        let spread = 15f64.to_radians();
+        let partial = solve_start(&PriorRequest { free_spread_rad: spread, ..all });
+        let share = agreed_share((0.4f64).cos(), 0.0, spread);
+        let expected = neutral.q[knee] + share * (mean - neutral.q[knee]);
+        assert!(share < 0.2, "0.4 rad each way is well past 15 degrees: {share}");
+        assert!((partial.q[knee] - expected).abs() < 1e-4, "knee {} against {expected}", partial.q[knee]);
+        // The hip, on which every database frame agrees, is set as before.
+        assert!((partial.q[hip] - whole.q[hip]).abs() < 1e-12);
     }
 }
