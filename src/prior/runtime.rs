@@ -656,10 +656,9 @@ pub fn agreed_share(cos: f64, sin: f64, spread_rad: f64) -> f64 {
 /// Why the prior's root goals are left out then: the sensor already places the root, and what it
 /// leaves free (the pelvis's turn about the marker) is decided by the other sensors through the
 /// spine and legs. The predicted tilt fought them there: on `right_side`, leave-one-subject-out over
-/// the corpus, the root goals made the solve jitter up to 3.2 times the truth's (1.65 without them)
-/// at a worse MPJPE (23.13 against 21.52 cm; docs/prior.md, "The body root's goals"). Where no
-/// sensor is on the root (head and hand trackers) the goals are what places the pelvis, and they
-/// stay.
+/// the corpus, the root goals made the solve jitter up to 3.46 times the truth's (1.71 without them)
+/// at a worse MPJPE (23.13 against 21.90 cm; docs/prior.md, section i). Where no sensor is on the
+/// root (head and hand trackers) the goals are what places the pelvis, and they stay.
 fn sensed_on_root(skeleton: &Skeleton, locked: &[bool], e: &Effector, root: usize) -> bool {
     let immovable = |j: usize| skeleton.joint(j).dofs.is_empty() || locked.get(j).copied().unwrap_or(false);
     if e.joint == root {
@@ -1092,10 +1091,15 @@ mod tests {
         let clip: Vec<Posture> = (0..40).map(|f| if f % 2 == 0 { a.clone() } else { b.clone() }).collect();
         let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
         let all = PriorRequest { model: ModelKind::Knn { k: 40 }, ..PriorRequest::default() };
+        // The solve starts with the hip bent away from the database's (where every frame agrees).
+        let mut start = neutral.clone();
+        start.q[hip] += 0.3;
+        start.clamp_to_limits(&s);
+        assert!((start.q[hip] - neutral.q[hip]).abs() > 0.1, "the start's hip differs");
         let solve_start = |request: &PriorRequest| {
             let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
             let mut tasks = trackers(&s, &a);
-            let mut posture = neutral.clone();
+            let mut posture = start.clone();
             prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, request).expect("update");
             posture
         };
@@ -1108,7 +1112,14 @@ mod tests {
         let expected = neutral.q[knee] + share * (mean - neutral.q[knee]);
         assert!(share < 0.2, "0.4 rad each way is well past 15 degrees: {share}");
         assert!((partial.q[knee] - expected).abs() < 1e-4, "knee {} against {expected}", partial.q[knee]);
-        // The hip, on which every database frame agrees, is set as before.
-        assert!((partial.q[hip] - whole.q[hip]).abs() < 1e-12);
+        // The hip, on which every database frame agrees, takes the whole prediction either way.
+        for posture in [&whole, &partial] {
+            assert!(
+                (posture.q[hip] - neutral.q[hip]).abs() < 1e-4,
+                "hip {} against {}",
+                posture.q[hip],
+                neutral.q[hip]
+            );
+        }
     }
 }
