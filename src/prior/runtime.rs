@@ -68,9 +68,14 @@ impl Default for PriorRequest {
 }
 
 /// A planted share above this plants a foot, below [`RELEASE_SHARE`] lifts it (hysteresis, so a
-/// share near one half does not toggle the hold every frame).
-pub const PLANT_SHARE: f64 = 0.65;
-pub const RELEASE_SHARE: f64 = 0.35;
+/// share near the threshold does not toggle the hold every frame). The share is a blend of 64
+/// neighbours: on motion unlike the database they disagree, the share of a standing foot stays
+/// below one half, and a hold at 0.65 came too seldom. At 0.3 the feet skate less than without a
+/// prior on every subject of the corpus, at the cost of a little on the walks the database knows
+/// best, where the held foot is sometimes planted early (the sweep is in docs/prior.md, "Foot
+/// contacts").
+pub const PLANT_SHARE: f64 = 0.3;
+pub const RELEASE_SHARE: f64 = 0.15;
 /// Seconds a foot hold takes to ramp in and out (a few frames at 60 to 120 Hz).
 pub const CONTACT_RAMP_S: f64 = 0.08;
 /// Farthest a held ankle stays from where the predicted leg puts it, metres (see `hold_feet`).
