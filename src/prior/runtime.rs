@@ -24,9 +24,9 @@ use super::model::{Model, ModelKind};
 use super::search::Query;
 use crate::kinematics::{forward_kinematics, wrap_angle, FkBuffer};
 use crate::posture::Posture;
-use crate::skeleton::{Skeleton, UpAxis};
+use crate::skeleton::{DofKind, Skeleton, UpAxis};
 use crate::tasks::{Recruiting, Task, TaskHandle, TaskKind, TaskSet};
-use glam::{DQuat, DVec3};
+use glam::{DMat3, DQuat, DVec3};
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Instant;
@@ -97,6 +97,10 @@ pub const MAX_PULL_PER_FRAME: f64 = 0.15;
 /// the hands on 81 %; at these values on all of them, with the same MPJPE (docs/prior.md).
 const ROOT_POSITION_STEP_M: f64 = 0.02;
 const ROOT_ORIENTATION_STEP_RAD: f64 = 0.05;
+/// Longest move of the reference sensor along the floor between two frames that the body is carried
+/// along (see [`carry_body`]): a jump past it (a teleport, a reset of the tracking) is left to the
+/// solve.
+const MAX_CARRY_M: f64 = 0.5;
 /// Tolerance of the prior's constraints (radians, metres): the prediction is not more precise than
 /// this, so converging further would only spend iterations.
 pub const POSE_TOLERANCE: f64 = 0.02;
@@ -125,6 +129,8 @@ pub struct PriorRuntime {
     posture_task: Option<TaskHandle>,
     reference: Vec<f64>,
     root_tasks: Option<(TaskHandle, TaskHandle)>,
+    /// The reference sensor's floor point on the last frame (see [`carry_body`]).
+    reference_floor_m: Option<DVec3>,
     feet: [Option<TaskHandle>; 2],
     history: VecDeque<(f64, Vec<DVec3>)>,
     smoothed: Vec<f64>,
@@ -165,6 +171,7 @@ impl PriorRuntime {
             posture_task: None,
             reference: Vec::new(),
             root_tasks: None,
+            reference_floor_m: None,
             feet: [None; 2],
             history: VecDeque::new(),
             smoothed: Vec::new(),
@@ -211,6 +218,7 @@ impl PriorRuntime {
         for h in self.feet.iter_mut().filter_map(|f| f.take()) {
             tasks.remove(h);
         }
+        self.reference_floor_m = None;
     }
 
     /// Fits the model for the effectors the recipe's constraints sense, unless it already is: a
@@ -459,6 +467,16 @@ impl PriorRuntime {
         // The body root, placed in the heading frame.
         let s = targets.root_slot;
         let origin = layout.origin(&self.poses);
+        // The body goes along with the reference sensor's motion along the floor before the solve
+        // (see `carry_body`), so that the root's goal starts each frame about as far off as the
+        // last frame left it.
+        if let (true, Some(before_m)) = (root_enabled, self.reference_floor_m) {
+            let moved_m = origin - before_m;
+            if moved_m.length() <= MAX_CARRY_M {
+                carry_body(skeleton, &self.fk, posture, locked, root, moved_m);
+            }
+        }
+        self.reference_floor_m = Some(origin);
         let goal_m = origin + layout.from_frame(heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
         let c = DQuat::from_xyzw(y[s + 3], y[s + 4], y[s + 5], y[s + 6]);
         let current = self.fk.world_from_joint[root].quat();
@@ -651,6 +669,53 @@ pub fn agreed_share(cos: f64, sin: f64, spread_rad: f64) -> f64 {
         return 1.0;
     }
     cos.hypot(sin).min(1.0).powf(2.0 / (spread_rad * spread_rad))
+}
+
+/// Moves the body root by `moved_m` (world) on the translation dofs of its chain (the root's own, or
+/// those of a floor-level bone above it), by the least change of their values, before the solve.
+///
+/// Why: the prior's root goals are the lowest level, with a step cap and a tolerance of 2 cm each.
+/// On a walk the goal moves about 2.5 cm a frame, so a frame that starts where the last one ended
+/// stops after one iteration with the root 1.3 to 1.6 cm behind, and the next needs two and ends
+/// 0.5 cm behind: the root advances 2 and 4 cm on alternate frames, a jerk four to five times the
+/// truth's at the root and all that hangs from it (docs/prior.md, "What is not met"). Carrying the
+/// body with the reference sensor (an exact measurement, unlike the prediction) starts each frame
+/// near the goal, so the iterations only mend the prediction's own change. The sensors' levels
+/// then correct what the carry moved, as they do every frame. A translation moves everything below
+/// it rigidly, so a dof's column of the root's Jacobian is its world axis, and the least-change
+/// values solve a 3 x 3 system; a chain whose axes do not span the move is left as it is.
+fn carry_body(skeleton: &Skeleton, fk: &FkBuffer, posture: &mut Posture, locked: &[bool], body: usize, moved_m: DVec3) {
+    let mut normal = DMat3::ZERO;
+    let mut joint = Some(body);
+    while let Some(j) = joint {
+        if !locked.get(j).copied().unwrap_or(false) {
+            for i in skeleton.dof_range(j) {
+                let dof = skeleton.dof(i);
+                if dof.kind == DofKind::Translation && !dof.locked {
+                    let a = fk.dof_axis_world[i];
+                    normal += DMat3::from_cols(a * a.x, a * a.y, a * a.z);
+                }
+            }
+        }
+        joint = skeleton.joint(j).parent;
+    }
+    if normal.determinant().abs() < 1e-9 {
+        return;
+    }
+    let multiplier = normal.inverse() * moved_m;
+    let mut joint = Some(body);
+    while let Some(j) = joint {
+        if !locked.get(j).copied().unwrap_or(false) {
+            for i in skeleton.dof_range(j) {
+                let dof = skeleton.dof(i);
+                if dof.kind == DofKind::Translation && !dof.locked {
+                    let (lo, hi) = dof.limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+                    posture.q[i] = (posture.q[i] + fk.dof_axis_world[i].dot(multiplier)).clamp(lo, hi);
+                }
+            }
+        }
+        joint = skeleton.joint(j).parent;
+    }
 }
 
 /// Whether the sensed effector `e` moves with the body root `root` alone: it is the root itself, or
@@ -1075,6 +1140,62 @@ mod tests {
         let request = PriorRequest { weight: 0.0, ..PriorRequest::default() };
         prior.update(&s, &mut tasks, &mut still, &locked, 1.0 / 60.0, s.up, &request).expect("update");
         assert_eq!(still, start);
+    }
+
+    /// Before the solve, the body goes along with the reference sensor's move along the floor (the
+    /// head's here), by exactly that move, and only while the root's goals are on: not on the first
+    /// frame, not for a jump past `MAX_CARRY_M`, not while a sensor on the root places it.
+    #[test]
+    fn the_body_goes_along_with_the_reference_sensor() {
+        let s = default_humanoid().expect("humanoid");
+        let clip = motion(&s, 300);
+        let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        let root = joint(&s, "humanoid_root");
+        let up = s.up.vector();
+        let root_pose = |p: &Posture| {
+            let mut fk = FkBuffer::new(&s);
+            forward_kinematics(&s, p, &mut fk);
+            (fk.joint_position(root), fk.world_from_joint[root].quat())
+        };
+        let shifted = |tasks: &mut TaskSet, by: DVec3| {
+            let handles: Vec<TaskHandle> = tasks.iter().map(|(h, _)| h).collect();
+            for h in handles {
+                if let Some(TaskKind::Pose { goal_m, .. } | TaskKind::Position { goal_m, .. }) =
+                    tasks.goal_mut(h).map(|t| &mut t.kind)
+                {
+                    *goal_m += by;
+                }
+            }
+        };
+        let request = PriorRequest::default();
+        let mut tasks = trackers(&s, &clip[100]);
+        let mut posture = clip[100].clone();
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &request).expect("update");
+        let (first_m, first_rot) = root_pose(&posture);
+        assert!((first_m - root_pose(&clip[100]).0).length() < 1e-12, "nothing to carry on the first frame");
+
+        // The performer steps 3 cm along the floor and rises 1 cm: the body goes 3 cm along.
+        let step_m = DVec3::new(0.03, -0.02, 0.0).reject_from(up).normalize() * 0.03 + up * 0.01;
+        shifted(&mut tasks, step_m);
+        prior.update(&s, &mut tasks, &mut posture, &locked, 1.0 / 60.0, s.up, &request).expect("update");
+        let (second_m, second_rot) = root_pose(&posture);
+        let carried_m = second_m - first_m;
+        assert!((carried_m - step_m.reject_from(up)).length() < 1e-9, "carried {carried_m} for a step of {step_m}");
+        assert!(second_rot.angle_between(first_rot) < 1e-12, "the carry does not turn the body");
+
+        // A jump past the limit is left to the solve.
+        shifted(&mut tasks, DVec3::new(0.7, 0.0, 0.0).reject_from(up));
+        prior.update(&s, &mut tasks, &mut posture, &locked, 2.0 / 60.0, s.up, &request).expect("update");
+        assert!((root_pose(&posture).0 - second_m).length() < 1e-12, "a 0.7 m jump is not carried");
+
+        // A sensor on the root places it: no root goals, and no carry.
+        let (hip_m, _) = root_pose(&posture);
+        tasks.insert(Task::new(TaskKind::position(root, DVec3::ZERO, hip_m)).with_priority(1));
+        prior.update(&s, &mut tasks, &mut posture, &locked, 3.0 / 60.0, s.up, &request).expect("update");
+        shifted(&mut tasks, step_m);
+        prior.update(&s, &mut tasks, &mut posture, &locked, 4.0 / 60.0, s.up, &request).expect("update");
+        assert!((root_pose(&posture).0 - hip_m).length() < 1e-12, "the root sensor's body is not carried");
     }
 
     /// With `free_spread`, a free joint takes all of a prediction its neighbours agree on, and only a
