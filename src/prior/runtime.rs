@@ -683,38 +683,27 @@ pub fn agreed_share(cos: f64, sin: f64, spread_rad: f64) -> f64 {
 /// near the goal, so the iterations only mend the prediction's own change. The sensors' levels
 /// then correct what the carry moved, as they do every frame. A translation moves everything below
 /// it rigidly, so a dof's column of the root's Jacobian is its world axis, and the least-change
-/// values solve a 3 x 3 system; a chain whose axes do not span the move is left as it is.
+/// values solve a 3 x 3 system; a chain whose translation axes do not span all three directions
+/// (no root translation, or a root that only slides along the floor) is left as it is.
 fn carry_body(skeleton: &Skeleton, fk: &FkBuffer, posture: &mut Posture, locked: &[bool], body: usize, moved_m: DVec3) {
-    let mut normal = DMat3::ZERO;
-    let mut joint = Some(body);
-    while let Some(j) = joint {
-        if !locked.get(j).copied().unwrap_or(false) {
-            for i in skeleton.dof_range(j) {
-                let dof = skeleton.dof(i);
-                if dof.kind == DofKind::Translation && !dof.locked {
-                    let a = fk.dof_axis_world[i];
-                    normal += DMat3::from_cols(a * a.x, a * a.y, a * a.z);
-                }
-            }
-        }
-        joint = skeleton.joint(j).parent;
-    }
+    // The unlocked translation dofs from the body root up to the skeleton's root.
+    let translations = || {
+        std::iter::successors(Some(body), |&j| skeleton.joint(j).parent)
+            .filter(|&j| !locked.get(j).copied().unwrap_or(false))
+            .flat_map(|j| skeleton.dof_range(j))
+            .filter(|&i| skeleton.dof(i).kind == DofKind::Translation && !skeleton.dof(i).locked)
+    };
+    let normal = translations().fold(DMat3::ZERO, |sum, i| {
+        let a = fk.dof_axis_world[i];
+        sum + DMat3::from_cols(a * a.x, a * a.y, a * a.z)
+    });
     if normal.determinant().abs() < 1e-9 {
         return;
     }
     let multiplier = normal.inverse() * moved_m;
-    let mut joint = Some(body);
-    while let Some(j) = joint {
-        if !locked.get(j).copied().unwrap_or(false) {
-            for i in skeleton.dof_range(j) {
-                let dof = skeleton.dof(i);
-                if dof.kind == DofKind::Translation && !dof.locked {
-                    let (lo, hi) = dof.limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
-                    posture.q[i] = (posture.q[i] + fk.dof_axis_world[i].dot(multiplier)).clamp(lo, hi);
-                }
-            }
-        }
-        joint = skeleton.joint(j).parent;
+    for i in translations() {
+        let (lo, hi) = skeleton.dof(i).limits.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+        posture.q[i] = (posture.q[i] + fk.dof_axis_world[i].dot(multiplier)).clamp(lo, hi);
     }
 }
 
@@ -934,6 +923,15 @@ mod tests {
         Arc::new(PriorData::from_clips(s, vec![(info, clip.to_vec())], "test"))
     }
 
+    /// The humanoid, the clip of [`motion`], a runtime with its prior, and the locked joints.
+    fn humanoid_with_prior() -> (Skeleton, Vec<Posture>, PriorRuntime, Vec<bool>) {
+        let s = default_humanoid().expect("humanoid");
+        let clip = motion(&s, 300);
+        let prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
+        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        (s, clip, prior, locked)
+    }
+
     /// Head and hands at their place in `truth`, as the VR recipe sets them.
     fn trackers(s: &Skeleton, truth: &Posture) -> TaskSet {
         let mut fk = FkBuffer::new(s);
@@ -1066,10 +1064,7 @@ mod tests {
     /// marker, a pelvis tracker), and are back when that sensor's sample is missing.
     #[test]
     fn the_root_goals_stand_aside_for_a_sensor_on_the_root() {
-        let s = default_humanoid().expect("humanoid");
-        let clip = motion(&s, 300);
-        let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
-        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        let (s, clip, mut prior, locked) = humanoid_with_prior();
         let root = joint(&s, "humanoid_root");
         let effector = |name: &str, offset_m: DVec3| Effector { joint: joint(&s, name), offset_m, orientation: false };
         assert!(sensed_on_root(&s, &locked, &effector("humanoid_root", DVec3::X), root));
@@ -1147,10 +1142,7 @@ mod tests {
     /// frame, not for a jump past `MAX_CARRY_M`, not while a sensor on the root places it.
     #[test]
     fn the_body_goes_along_with_the_reference_sensor() {
-        let s = default_humanoid().expect("humanoid");
-        let clip = motion(&s, 300);
-        let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
-        let locked: Vec<bool> = (0..s.joint_count()).map(|j| s.is_locked(j)).collect();
+        let (s, clip, mut prior, locked) = humanoid_with_prior();
         let root = joint(&s, "humanoid_root");
         let up = s.up.vector();
         let root_pose = |p: &Posture| {
