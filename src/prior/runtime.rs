@@ -279,6 +279,9 @@ impl PriorRuntime {
             self.model_kind = request.model;
             self.history.clear();
             self.last_time_s = None;
+            // The reference sensor may be another one now: its move from the old one's floor point
+            // is no motion of the performer's.
+            self.reference_floor_m = None;
         }
         Ok(())
     }
@@ -1180,6 +1183,15 @@ mod tests {
         shifted(&mut tasks, DVec3::new(0.7, 0.0, 0.0).reject_from(up));
         prior.update(&s, &mut tasks, &mut posture, &locked, 2.0 / 60.0, s.up, &request).expect("update");
         assert!((root_pose(&posture).0 - second_m).length() < 1e-12, "a 0.7 m jump is not carried");
+
+        // Without the head tracker a wrist becomes the reference, a hand's width from the head
+        // along the floor: that is a new reference, not a step, and nothing is carried.
+        let head = tasks.iter().find(|(_, t)| t.kind.effector() == Some(joint(&s, "skullbase"))).map(|(h, _)| h);
+        let mut no_head = tasks.clone();
+        no_head.remove(head.expect("a head tracker"));
+        let mut without_head = posture.clone();
+        prior.update(&s, &mut no_head, &mut without_head, &locked, 2.5 / 60.0, s.up, &request).expect("update");
+        assert!((root_pose(&without_head).0 - second_m).length() < 1e-12, "a new reference is not carried");
 
         // A sensor on the root places it: no root goals, and no carry.
         let (hip_m, _) = root_pose(&posture);
