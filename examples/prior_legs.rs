@@ -151,8 +151,8 @@ fn main() -> anyhow::Result<()> {
     let root_of = |y: &[f64], f: usize| -> (DVec3, DQuat) {
         let (poses, heading) = &all_poses[f];
         let s = targets.root_slot;
-        let origin = session_layout.origin(poses);
-        let p = origin + session_layout.from_frame(*heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
+        let anchor = session_layout.root_anchor(poses);
+        let p = anchor + session_layout.from_frame(*heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
         let c = DQuat::from_xyzw(y[s + 3], y[s + 4], y[s + 5], y[s + 6]).normalize();
         (p, session_layout.rotation_from_frame(*heading, c))
     };

@@ -6,8 +6,16 @@
 //! hip marker for the paper's right-side set). Its floor projection is the origin, and the floor
 //! direction of one of its local axes (the one most horizontal in the neutral pose, so the same on
 //! every frame) gives the heading: a rotation about the world up only. Features and predicted root
-//! placement are expressed in this frame; heights stay absolute (the floor is at zero height, as
-//! motion capture systems calibrate it), because crouching and jumping live in them.
+//! placement are expressed in this frame. The features' heights stay absolute (the floor is at zero
+//! height, as motion capture systems calibrate it), because crouching and jumping live in them.
+//!
+//! **The body root is placed from the reference itself**, its height included
+//! ([`FeatureLayout::root_anchor`]): the prediction is where the root is relative to the sensed
+//! point, not how high it is. An absolute height comes from other performers' frames, which in a jump
+//! higher than any of theirs asks for a body longer than the skeleton: on CMU 02_04 retargeted onto the
+//! default humanoid (subject 02 left out of the prior), the root's goal stood up to 0.85 m below the
+//! head, whose chain to the root is 0.65 m, and the solve stopped at a different place each frame
+//! (docs/prior.md, "The body root placed from the reference sensor").
 //!
 //! **Features** of each sensed effector, in the heading frame: its position (the reference's height
 //! only), its displacement over the last [`VELOCITY_LAG_S`] (so that the phase of a gait or a swing
@@ -16,8 +24,8 @@
 //! metres, so one Euclidean distance weighs them together.
 //!
 //! **Targets**: every degree of freedom below the root as the cosine and sine of its angle (so that
-//! averaging never jumps across ±180 degrees) or its length for translations; the root's position and
-//! rotation in the heading frame; and whether each foot is planted.
+//! averaging never jumps across ±180 degrees) or its length for translations; the root's position
+//! (from the root anchor) and rotation in the heading frame; and whether each foot is planted.
 
 use crate::kinematics::{forward_kinematics, FkBuffer};
 use crate::posture::Posture;
@@ -138,6 +146,12 @@ impl FeatureLayout {
         p - self.up * p.dot(self.up)
     }
 
+    /// The point the body root's predicted position is relative to: the reference effector itself,
+    /// so that the root's goal rises and falls with it (see the module documentation).
+    pub fn root_anchor(&self, now: &[EffectorPose]) -> DVec3 {
+        now[self.reference].position_m
+    }
+
     /// Coordinates of a world vector in the heading frame (along `floor_a`, `floor_b`, `up` once the
     /// heading is undone).
     pub fn to_frame(&self, heading: DQuat, v: DVec3) -> DVec3 {
@@ -207,7 +221,8 @@ pub struct TargetLayout {
     pub body: usize,
     /// Every degree of freedom below the body root: (posture index, first slot, is an angle).
     pub dofs: Vec<(usize, usize, bool)>,
-    /// First slot of the body root's position (3) then rotation (4, a quaternion x y z w).
+    /// First slot of the body root's position relative to the root anchor (3) then rotation (4, a
+    /// quaternion x y z w), in the heading frame.
     pub root_slot: usize,
     /// Slots of the two feet's planted share (left, right), when the skeleton has ankles.
     pub contact_slot: usize,
@@ -237,13 +252,14 @@ impl TargetLayout {
     }
 
     /// Encodes one posture (whose forward kinematics is `fk`) in the heading frame of `layout`
-    /// (`origin`, `heading`); the planted slots are left to the caller.
+    /// (`heading`), the body root's position relative to `root_anchor`
+    /// ([`FeatureLayout::root_anchor`]); the planted slots are left to the caller.
     pub fn encode(
         &self,
         q: &[f64],
         fk: &FkBuffer,
         layout: &FeatureLayout,
-        origin: DVec3,
+        root_anchor: DVec3,
         heading: DQuat,
         out: &mut [f32],
     ) {
@@ -255,7 +271,7 @@ impl TargetLayout {
                 out[slot] = q[i] as f32;
             }
         }
-        let p = layout.to_frame(heading, fk.joint_position(self.body) - origin);
+        let p = layout.to_frame(heading, fk.joint_position(self.body) - root_anchor);
         let r = layout.rotation_to_frame(heading, fk.world_from_joint[self.body].quat());
         let s = self.root_slot;
         out[s..s + 7]

@@ -5,7 +5,8 @@
 //! - at the request's level N, a foot the prior finds planted is held where it planted (a
 //!   fix-position constraint, released when the prior lifts it), by the leg joints no sensor depends
 //!   on, so that it cannot disturb a sensor (`PriorRuntime::hold_feet`);
-//! - at level N + 1 (N without contacts), the body root at its predicted place in the heading frame;
+//! - at level N + 1 (N without contacts), the body root at its predicted place relative to the
+//!   reference sensor, in the heading frame;
 //! - below every level, every unlocked joint below the body root is attracted to its predicted value
 //!   in the last null space. At gain 1 that attraction is the least-squares solution of a level of
 //!   joint targets on every degree of freedom (the null space's projector applied to the difference),
@@ -480,7 +481,7 @@ impl PriorRuntime {
             }
         }
         self.reference_floor_m = Some(origin);
-        let goal_m = origin + layout.from_frame(heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
+        let goal_m = layout.root_anchor(&self.poses) + layout.from_frame(heading, DVec3::new(y[s], y[s + 1], y[s + 2]));
         let c = DQuat::from_xyzw(y[s + 3], y[s + 4], y[s + 5], y[s + 6]);
         let current = self.fk.world_from_joint[root].quat();
         let mut goal =
@@ -861,9 +862,8 @@ pub fn database(
             if let Some(h) = layout.heading(fk.world_from_joint[layout.heading_joint].quat()) {
                 heading = h;
             }
-            let origin = layout.origin(&poses);
             let row = &mut values[f * targets.len..(f + 1) * targets.len];
-            targets.encode(&posture.q, &fk, layout, origin, heading, row);
+            targets.encode(&posture.q, &fk, layout, layout.root_anchor(&poses), heading, row);
             ankles.push(targets.feet.map(|a| a.map_or(DVec3::splat(f64::NAN), |j| fk.joint_position(j))));
             // The poses VELOCITY_LAG_S earlier in the same clip (its first frame near the start).
             let k = f - range.start;
@@ -1200,6 +1200,39 @@ mod tests {
         shifted(&mut tasks, step_m);
         prior.update(&s, &mut tasks, &mut posture, &locked, 4.0 / 60.0, s.up, &request).expect("update");
         assert!((root_pose(&posture).0 - hip_m).length() < 1e-12, "the root sensor's body is not carried");
+    }
+
+    /// The body root's goal is placed from the reference sensor, its height included: trackers 0.3 m
+    /// above every frame of the database (a jump higher than any it learned) raise the goal with
+    /// them. With the root's height predicted on its own, the goal stayed where the database's roots
+    /// were, 0.3 m lower, asking for a body longer than the skeleton.
+    #[test]
+    fn the_root_goal_rises_with_the_sensors() {
+        let (s, clip, mut prior, locked) = humanoid_with_prior();
+        let root = joint(&s, "humanoid_root");
+        let up = s.up.vector();
+        let mut fk = FkBuffer::new(&s);
+        forward_kinematics(&s, &clip[100], &mut fk);
+        let root_m = fk.joint_position(root);
+        let mut tasks = trackers(&s, &clip[100]);
+        let handles: Vec<TaskHandle> = tasks.iter().map(|(h, _)| h).collect();
+        for h in handles {
+            if let Some(TaskKind::Pose { goal_m, .. }) = tasks.goal_mut(h).map(|t| &mut t.kind) {
+                *goal_m += up * 0.3;
+            }
+        }
+        let mut posture = clip[100].clone();
+        prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &PriorRequest::default()).expect("update");
+        let goal_m = tasks
+            .iter()
+            .find_map(|(_, t)| match t.kind {
+                TaskKind::Position { goal_m, .. } if t.name.as_deref() == Some("prior:root_position") => Some(goal_m),
+                _ => None,
+            })
+            .expect("the root's position goal");
+        // The clip moves the legs and arms only, so every frame has the same root below the head.
+        let expected_m = root_m + up * 0.3;
+        assert!((goal_m - expected_m).length() < 1e-5, "root goal {goal_m}, expected {expected_m}");
     }
 
     /// With `free_spread`, a free joint takes all of a prediction its neighbours agree on, and only a
