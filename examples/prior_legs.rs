@@ -8,6 +8,9 @@
 //! - `model, its root`: the same angles with the body root where the model puts it (a k-NN on head and
 //!   hands without any IK);
 //! - `truth, model root`: the truth's angles with the model's body root (the root's error alone);
+//! - `database legs (oracle)`: an oracle that sees the truth, the leg angles of the
+//!   database frame whose leg joints (in the body root's frame) are nearest the truth's, on the
+//!   truth's body (what choosing among the database's postures can give the legs at best);
 //! - `solved`, `solved, true root`: the session's postures, and the same with the truth's body root;
 //! - `solved root, model angles`: the solved body root with the predicted angles below it.
 //!
@@ -207,6 +210,47 @@ fn main() -> anyhow::Result<()> {
             placed(&sk, fk, &clip.postures[f], body, Some(root_of(&pred[f], f)))
         });
     }
+    // An oracle that sees the truth: on each frame, the database frame whose leg joints, in the body
+    // root's frame, are nearest the truth's (mean distance), its leg angles on the truth's body. It
+    // bounds what choosing among the database's postures can give the legs, whatever the sensors.
+    let leg_joints: Vec<usize> =
+        (0..sk.joint_count()).filter(|&j| is_leg(&sk.joint(j).name) && !sk.joint(j).dofs.is_empty()).collect();
+    let legs_in_body = |q: &Posture, fk: &mut FkBuffer, out: &mut Vec<DVec3>| {
+        forward_kinematics(&sk, q, fk);
+        let (p0, r0) = (fk.joint_position(body), fk.world_from_joint[body].quat().conjugate());
+        out.clear();
+        out.extend(leg_joints.iter().map(|&j| r0 * (fk.joint_position(j) - p0)));
+    };
+    let mut database_legs: Vec<Vec<DVec3>> = Vec::with_capacity(data.frame_count());
+    let mut q = Posture { q: vec![0.0; sk.dof_count()] };
+    for f in 0..data.frame_count() {
+        for (a, &v) in q.q.iter_mut().zip(data.frame(f)) {
+            *a = v as f64;
+        }
+        let mut legs = Vec::new();
+        legs_in_body(&q, &mut fk, &mut legs);
+        database_legs.push(legs);
+    }
+    let mut truth_legs = Vec::new();
+    let nearest_legs: Vec<usize> = clip
+        .postures
+        .iter()
+        .map(|truth| {
+            legs_in_body(truth, &mut fk, &mut truth_legs);
+            let distance = |legs: &[DVec3]| -> f64 { legs.iter().zip(&truth_legs).map(|(a, b)| a.distance(*b)).sum() };
+            let candidates = database_legs.iter().enumerate();
+            candidates.min_by(|a, b| distance(a.1).total_cmp(&distance(b.1))).map_or(0, |(d, _)| d)
+        })
+        .collect();
+    score("database legs (oracle)", &|f, fk| {
+        let mut q = clip.postures[f].clone();
+        for &j in &leg_joints {
+            for i in sk.dof_range(j) {
+                q.q[i] = data.frame(nearest_legs[f])[i] as f64;
+            }
+        }
+        placed(&sk, fk, &q, body, None)
+    });
     score("solved, true root", &|f, fk| {
         forward_kinematics(&sk, &clip.postures[f], fk);
         let truth_root = (fk.joint_position(body), fk.world_from_joint[body].quat());
