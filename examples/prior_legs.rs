@@ -221,16 +221,15 @@ fn main() -> anyhow::Result<()> {
         out.clear();
         out.extend(leg_joints.iter().map(|&j| r0 * (fk.joint_position(j) - p0)));
     };
-    let mut database_legs: Vec<Vec<DVec3>> = Vec::with_capacity(data.frame_count());
-    let mut q = Posture { q: vec![0.0; sk.dof_count()] };
-    for f in 0..data.frame_count() {
-        for (a, &v) in q.q.iter_mut().zip(data.frame(f)) {
-            *a = v as f64;
-        }
-        let mut legs = Vec::new();
-        legs_in_body(&q, &mut fk, &mut legs);
-        database_legs.push(legs);
-    }
+    let database_postures = data.postures(0..data.frame_count());
+    let database_legs: Vec<Vec<DVec3>> = database_postures
+        .iter()
+        .map(|q| {
+            let mut legs = Vec::new();
+            legs_in_body(q, &mut fk, &mut legs);
+            legs
+        })
+        .collect();
     let mut truth_legs = Vec::new();
     let nearest_legs: Vec<usize> = clip
         .postures
@@ -244,10 +243,8 @@ fn main() -> anyhow::Result<()> {
         .collect();
     score("database legs (oracle)", &|f, fk| {
         let mut q = clip.postures[f].clone();
-        for &j in &leg_joints {
-            for i in sk.dof_range(j) {
-                q.q[i] = data.frame(nearest_legs[f])[i] as f64;
-            }
+        for i in leg_joints.iter().flat_map(|&j| sk.dof_range(j)) {
+            q.q[i] = database_postures[nearest_legs[f]].q[i];
         }
         placed(&sk, fk, &q, body, None)
     });

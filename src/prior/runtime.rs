@@ -935,6 +935,18 @@ mod tests {
         (s, clip, prior, locked)
     }
 
+    /// Moves every point goal of `tasks` by `by` (the performer moving, sensors and all).
+    fn shift_goals(tasks: &mut TaskSet, by: DVec3) {
+        let handles: Vec<TaskHandle> = tasks.iter().map(|(h, _)| h).collect();
+        for h in handles {
+            if let Some(TaskKind::Pose { goal_m, .. } | TaskKind::Position { goal_m, .. }) =
+                tasks.goal_mut(h).map(|t| &mut t.kind)
+            {
+                *goal_m += by;
+            }
+        }
+    }
+
     /// Head and hands at their place in `truth`, as the VR recipe sets them.
     fn trackers(s: &Skeleton, truth: &Posture) -> TaskSet {
         let mut fk = FkBuffer::new(s);
@@ -1153,16 +1165,6 @@ mod tests {
             forward_kinematics(&s, p, &mut fk);
             (fk.joint_position(root), fk.world_from_joint[root].quat())
         };
-        let shifted = |tasks: &mut TaskSet, by: DVec3| {
-            let handles: Vec<TaskHandle> = tasks.iter().map(|(h, _)| h).collect();
-            for h in handles {
-                if let Some(TaskKind::Pose { goal_m, .. } | TaskKind::Position { goal_m, .. }) =
-                    tasks.goal_mut(h).map(|t| &mut t.kind)
-                {
-                    *goal_m += by;
-                }
-            }
-        };
         let request = PriorRequest::default();
         let mut tasks = trackers(&s, &clip[100]);
         let mut posture = clip[100].clone();
@@ -1172,7 +1174,7 @@ mod tests {
 
         // The performer steps 3 cm along the floor and rises 1 cm: the body goes 3 cm along.
         let step_m = DVec3::new(0.03, -0.02, 0.0).reject_from(up).normalize() * 0.03 + up * 0.01;
-        shifted(&mut tasks, step_m);
+        shift_goals(&mut tasks, step_m);
         prior.update(&s, &mut tasks, &mut posture, &locked, 1.0 / 60.0, s.up, &request).expect("update");
         let (second_m, second_rot) = root_pose(&posture);
         let carried_m = second_m - first_m;
@@ -1180,7 +1182,7 @@ mod tests {
         assert!(second_rot.angle_between(first_rot) < 1e-12, "the carry does not turn the body");
 
         // A jump past the limit is left to the solve.
-        shifted(&mut tasks, DVec3::new(0.7, 0.0, 0.0).reject_from(up));
+        shift_goals(&mut tasks, DVec3::new(0.7, 0.0, 0.0).reject_from(up));
         prior.update(&s, &mut tasks, &mut posture, &locked, 2.0 / 60.0, s.up, &request).expect("update");
         assert!((root_pose(&posture).0 - second_m).length() < 1e-12, "a 0.7 m jump is not carried");
 
@@ -1197,7 +1199,7 @@ mod tests {
         let (hip_m, _) = root_pose(&posture);
         tasks.insert(Task::new(TaskKind::position(root, DVec3::ZERO, hip_m)).with_priority(1));
         prior.update(&s, &mut tasks, &mut posture, &locked, 3.0 / 60.0, s.up, &request).expect("update");
-        shifted(&mut tasks, step_m);
+        shift_goals(&mut tasks, step_m);
         prior.update(&s, &mut tasks, &mut posture, &locked, 4.0 / 60.0, s.up, &request).expect("update");
         assert!((root_pose(&posture).0 - hip_m).length() < 1e-12, "the root sensor's body is not carried");
     }
@@ -1215,21 +1217,13 @@ mod tests {
         forward_kinematics(&s, &clip[100], &mut fk);
         let root_m = fk.joint_position(root);
         let mut tasks = trackers(&s, &clip[100]);
-        let handles: Vec<TaskHandle> = tasks.iter().map(|(h, _)| h).collect();
-        for h in handles {
-            if let Some(TaskKind::Pose { goal_m, .. }) = tasks.goal_mut(h).map(|t| &mut t.kind) {
-                *goal_m += up * 0.3;
-            }
-        }
+        shift_goals(&mut tasks, up * 0.3);
         let mut posture = clip[100].clone();
         prior.update(&s, &mut tasks, &mut posture, &locked, 0.0, s.up, &PriorRequest::default()).expect("update");
-        let goal_m = tasks
-            .iter()
-            .find_map(|(_, t)| match t.kind {
-                TaskKind::Position { goal_m, .. } if t.name.as_deref() == Some("prior:root_position") => Some(goal_m),
-                _ => None,
-            })
-            .expect("the root's position goal");
+        let goal_m = match tasks.find("prior:root_position").and_then(|h| tasks.get(h)).map(|t| &t.kind) {
+            Some(TaskKind::Position { goal_m, .. }) => *goal_m,
+            _ => panic!("no root position goal"),
+        };
         // The clip moves the legs and arms only, so every frame has the same root below the head.
         let expected_m = root_m + up * 0.3;
         assert!((goal_m - expected_m).length() < 1e-5, "root goal {goal_m}, expected {expected_m}");
