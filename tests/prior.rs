@@ -325,3 +325,96 @@ fn a_session_fits_its_prior_before_the_first_frame() {
     let prior = session.prior().expect("a prior");
     assert!(prior.is_fitted() && prior.queries == 0, "fitted before any frame");
 }
+
+/// The corpus rig's bones carry their own frames (its zero pose is no standing pose), so most of its
+/// joints are mirrored by a fit: the mirror image of real frames must still be the reflection of
+/// the body, joint for twin, in world positions and rotations.
+#[test]
+fn the_corpus_rig_mirrors_joint_for_twin_on_real_frames() {
+    let Some(corpus_dir) = corpus() else { return };
+    let clip = primo::recordings::bvh::read_bvh(&corpus_dir.join("cmu_07_01_ccrig.bvh"), 0.01).expect("clip");
+    let s = &clip.skeleton;
+    let mirror = primo::prior::mirror::Mirror::of(s).expect("the corpus rig is symmetric");
+    assert!(mirror.fitted_joints() > 0, "the rig's bone frames need the fit");
+    let m = mirror.reflection();
+    let root = s.root();
+    let (mut fk, mut fk_mirrored) = (primo::kinematics::FkBuffer::new(s), primo::kinematics::FkBuffer::new(s));
+    let mut previous: Option<Vec<f64>> = None;
+    let (mut worst_m, mut worst_rotation) = (0.0f64, 0.0f64);
+    for posture in clip.postures.iter().step_by(5) {
+        let mirrored = mirror.apply(&posture.q, previous.as_deref());
+        primo::kinematics::forward_kinematics(s, posture, &mut fk);
+        primo::kinematics::forward_kinematics(s, &Posture { q: mirrored.clone() }, &mut fk_mirrored);
+        for j in 0..s.joint_count() {
+            let p = mirror.twin(j);
+            let expected = m * (fk.joint_position(p) - fk.joint_position(root));
+            let got = fk_mirrored.joint_position(j) - fk_mirrored.joint_position(root);
+            worst_m = worst_m.max((got - expected).length());
+            let r = fk_mirrored.joint_rotation(j) - m * fk.joint_rotation(p) * mirror.correction(j);
+            worst_rotation = worst_rotation.max(r.to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs())));
+        }
+        previous = Some(mirrored);
+    }
+    eprintln!("cmu_07_01 mirrored: worst joint {worst_m:.2e} m, worst rotation entry {worst_rotation:.2e}");
+    // Positions carry the rig's own left-right differences of bone length (a few millimetres).
+    assert!(worst_m < 0.01 && worst_rotation < 1e-6, "{worst_m} m, {worst_rotation}");
+}
+
+/// A lunge to one side: that side's knee and hip bend while its arm reaches forward and the body
+/// lowers; the other side stands.
+fn lunge(s: &Skeleton, frames: usize, rate_hz: f64, side: &str, phase: f64) -> Vec<Posture> {
+    let root = s.root();
+    let up = s.up.vector();
+    let lift = s
+        .dof_range(root)
+        .find(|&i| s.dof(i).kind == DofKind::Translation && s.dof(i).axis.dot(up) > 0.9)
+        .expect("a vertical root translation");
+    (0..frames)
+        .map(|f| {
+            let t = f as f64 / rate_hz + phase;
+            let bend = 0.5 - 0.5 * (1.9 * t).cos();
+            let mut p = Posture::neutral(s);
+            p.q[lift] -= 0.15 * bend;
+            p.q[dof(s, &format!("{side}_knee"), 0)] += 1.2 * bend;
+            p.q[dof(s, &format!("{side}_hip"), 0)] -= 0.9 * bend;
+            p.q[dof(s, &format!("{side}_shoulder"), 0)] += 1.4 * bend;
+            p.clamp_to_limits(s);
+            p
+        })
+        .collect()
+}
+
+/// A prior of left lunges only, asked with `mirror: true`, serves a performer lunging to the right:
+/// the mirror images of its clips hold that side.
+#[test]
+fn mirror_images_serve_the_other_side() {
+    let s = humanoid();
+    let clips = vec![(info("left.bvh", "01", 60.0), lunge(&s, 600, 60.0, "l", 0.0))];
+    let data = Arc::new(PriorData::from_clips(&s, clips, "test"));
+    let truth = MotionClip { skeleton: s.clone(), postures: lunge(&s, 240, 60.0, "r", 0.4), rate_hz: 60.0 };
+    let recipe = project().join("scripts/vr_three_point.rhai");
+    let text = std::fs::read_to_string(&recipe).expect("recipe");
+    assert!(text.contains("prior(#{});"), "vr_three_point.rhai calls prior(#{{}})");
+    let dir = std::env::temp_dir().join(format!("primo_prior_mirror_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mirrored_recipe = dir.join("vr_mirror.rhai");
+    std::fs::write(&mirrored_recipe, text.replace("prior(#{});", "prior(#{ mirror: true });")).expect("write");
+    let dirs = [project().join("scripts")];
+    let options = EvalOptions { sensors: VR_SENSORS.into(), prior: Some(data), ..EvalOptions::default() };
+    let plain = eval::evaluate(&truth, &recipe, &dirs, &options).expect("as recorded").prioritized;
+    let mirrored = eval::evaluate(&truth, &mirrored_recipe, &dirs, &options).expect("mirrored").prioritized;
+    let _ = std::fs::remove_dir_all(&dir);
+    let (_, plain_legs) = eval::suite::body_part_cm(&plain);
+    let (_, mirrored_legs) = eval::suite::body_part_cm(&mirrored);
+    eprintln!(
+        "right lunges from a prior of left ones: legs {plain_legs:.2} cm as recorded, {mirrored_legs:.2} cm with \
+         the mirror images (MPJPE {:.2} and {:.2})",
+        plain.mpjpe_cm, mirrored.mpjpe_cm
+    );
+    assert!(mirrored_legs < 0.3 * plain_legs, "{mirrored_legs} against {plain_legs}");
+    assert!(mirrored_legs < 2.0, "{mirrored_legs}");
+    for level in [1, 2] {
+        let w = mirrored.levels.iter().find(|l| l.priority == level).expect("level");
+        assert_eq!(w.within_tolerance, 1.0, "level {level} with the mirror: {w:?}");
+    }
+}

@@ -90,6 +90,7 @@
 ---@field contacts? boolean hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)
 ---@field free_joints? boolean set the joints no other constraint depends on to the prediction before the solve (default true)
 ---@field free_spread? number with free_joints: a free joint whose predicted angle is spread by s degrees among the neighbours takes exp(-(s/free_spread)^2) of it (default 0: all of it; see docs/prior.md)
+---@field mirror? boolean also search the mirror image of every clip, left and right swapped, where the skeleton is symmetric (default false; see docs/prior.md)
 
 ---Options of primo.calibrate.
 ---@class primo.CalibrateOptions

@@ -13,6 +13,7 @@
 pub mod build;
 pub mod features;
 pub mod file;
+pub mod mirror;
 pub mod model;
 pub mod runtime;
 pub mod search;

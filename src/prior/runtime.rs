@@ -52,6 +52,8 @@ pub struct PriorRequest {
     /// The share is `exp(-(s / free_spread_rad)^2)`, with `s` the spread of the blended angle (see
     /// [`agreed_share`]). 0: the whole prediction, however unsure.
     pub free_spread_rad: f64,
+    /// Also search the mirror image of every clip (left and right swapped; see [`super::mirror`]).
+    pub mirror: bool,
 }
 
 impl Default for PriorRequest {
@@ -64,6 +66,7 @@ impl Default for PriorRequest {
             contacts: true,
             free_joints: true,
             free_spread_rad: 0.0,
+            mirror: false,
         }
     }
 }
@@ -126,6 +129,10 @@ pub struct PriorRuntime {
     /// Skeleton the model was fitted on ([`Skeleton::id`]): a calibration refits.
     skeleton_id: u64,
     model_kind: ModelKind,
+    /// Whether the fitted database holds the clips' mirror images.
+    mirrored: bool,
+    /// What the session should tell the user once (a mirror the skeleton cannot have).
+    notes: Vec<String>,
     /// The attraction to the predicted posture, and its reference (every degree of freedom).
     posture_task: Option<TaskHandle>,
     reference: Vec<f64>,
@@ -169,6 +176,8 @@ impl PriorRuntime {
             fitted: None,
             skeleton_id: skeleton.id(),
             model_kind: ModelKind::default(),
+            mirrored: false,
+            notes: Vec::new(),
             posture_task: None,
             reference: Vec::new(),
             root_tasks: None,
@@ -195,6 +204,12 @@ impl PriorRuntime {
     /// when the session was given the prior).
     pub fn is_fitted(&self) -> bool {
         self.fitted.is_some()
+    }
+
+    /// Messages for the user since the last call (each said once): a `mirror` request the
+    /// skeleton cannot honour.
+    pub fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
     }
 
     pub fn data(&self) -> &PriorData {
@@ -269,15 +284,19 @@ impl PriorRuntime {
                     || f.key.iter().zip(sensed).any(|(k, s)| *k != key_of(s))
                     || self.skeleton_id != skeleton.id()
                     || self.model_kind != request.model
+                    || self.mirrored != request.mirror
             }
             None => true,
         };
         if refit {
             let key = sensed.iter().map(key_of).collect();
             let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
-            self.fitted = Some(fit(&self.data, skeleton, effectors, up, request.model, key)?);
+            let (fitted, note) = fit(&self.data, skeleton, effectors, up, request.model, request.mirror, key)?;
+            self.fitted = Some(fitted);
+            self.notes.extend(note);
             self.skeleton_id = skeleton.id();
             self.model_kind = request.model;
+            self.mirrored = request.mirror;
             self.history.clear();
             self.last_time_s = None;
             // The reference sensor may be another one now: its move from the old one's floor point
@@ -815,22 +834,59 @@ fn keep_heading(target: DQuat, current: DQuat, up: DVec3) -> DQuat {
     DQuat::from_rotation_arc(from.normalize(), to.normalize()) * target
 }
 
-/// Computes the database's features and targets for these effectors on `skeleton` and fits the model.
+/// Computes the database's features and targets for these effectors on `skeleton` (with the
+/// clips' mirror images when `mirror` is asked for and the skeleton has one) and fits the model;
+/// returns it with a note when the mirror was asked for and refused.
+#[allow(clippy::too_many_arguments)]
 fn fit(
     data: &PriorData,
     skeleton: &Skeleton,
     effectors: Vec<Effector>,
     world_up: UpAxis,
     kind: ModelKind,
+    mirror: bool,
     key: Vec<(usize, [u64; 3], bool)>,
-) -> Result<Fitted, String> {
+) -> Result<(Fitted, Option<String>), String> {
     let session = FeatureLayout::new(skeleton, effectors.clone(), world_up.vector()).ok_or("no sensed effector")?;
     // The database is in the frame its motion was recorded in (its own up axis).
     let db = FeatureLayout::new(skeleton, effectors, data.header.up.vector()).ok_or("no sensed effector")?;
     let targets = TargetLayout::new(skeleton);
+    let mut note = None;
+    let with_mirror;
+    let data = match mirror.then(|| super::mirror::Mirror::of(skeleton)) {
+        Some(Ok(m)) => {
+            with_mirror = with_mirror_images(data, &m);
+            &with_mirror
+        }
+        Some(Err(why)) => {
+            note = Some(format!("prior(#{{ mirror: true }}): skeleton '{}' has no mirror image ({why}); the prior searches the clips as recorded", skeleton.name));
+            data
+        }
+        None => data,
+    };
     let (features, values) = database(data, skeleton, &db, &targets);
     let model = Model::fit(kind, &features, db.dims(), values, targets.len)?;
-    Ok(Fitted { key, layout: session, targets, model })
+    Ok((Fitted { key, layout: session, targets, model }, note))
+}
+
+/// `data` with the mirror image of every clip appended (same subject, the name marked).
+fn with_mirror_images(data: &PriorData, mirror: &super::mirror::Mirror) -> PriorData {
+    let mut out = data.clone();
+    let d = data.dof_count();
+    for (info, range) in data.clip_ranges() {
+        let mut info = info.clone();
+        info.name.push_str(" (mirrored)");
+        out.header.clips.push(info);
+        let mut previous: Option<Vec<f64>> = None;
+        for f in range {
+            let q: Vec<f64> = data.frame(f).iter().map(|&v| v as f64).collect();
+            let mirrored = mirror.apply(&q, previous.as_deref());
+            out.postures.extend(mirrored.iter().map(|&v| v as f32));
+            previous = Some(mirrored);
+        }
+    }
+    debug_assert_eq!(out.postures.len(), out.frame_count() * d);
+    out
 }
 
 /// Features (`frames x dims`) and encoded targets (`frames x len`) of the whole database.
@@ -1278,5 +1334,36 @@ mod tests {
                 neutral.q[hip]
             );
         }
+    }
+
+    #[test]
+    fn a_mirror_the_skeleton_cannot_have_is_a_note_not_an_error() {
+        use crate::skeleton::{Dof, JointSpec};
+        let s = Skeleton::new(vec![
+            JointSpec::root("Hips").with_dofs(Dof::free_root()),
+            JointSpec::child("Neck", "Hips", DVec3::new(0.0, 0.0, 0.6)).with_dofs(vec![Dof::rot_x(None)]),
+            JointSpec::child("Head", "Neck", DVec3::new(0.0, 0.0, 0.2)),
+        ])
+        .expect("skeleton");
+        let clip: Vec<Posture> = (0..30)
+            .map(|f| {
+                let mut p = Posture::neutral(&s);
+                p.q[6] = 0.01 * f as f64;
+                p
+            })
+            .collect();
+        let data = prior_of(&s, &clip);
+        let head = vec![Effector { joint: joint(&s, "Head"), offset_m: DVec3::ZERO, orientation: true }];
+        let (_, note) = fit(&data, &s, head.clone(), UpAxis::Z, ModelKind::default(), true, Vec::new()).expect("fit");
+        let note = note.expect("a note");
+        assert!(note.contains("no mirror image") && note.contains("no joint has a left or right twin"), "{note}");
+        let (_, note) = fit(&data, &s, head, UpAxis::Z, ModelKind::default(), false, Vec::new()).expect("fit");
+        assert_eq!(note, None);
+        // The humanoid has one.
+        let h = default_humanoid().expect("humanoid");
+        let data = prior_of(&h, &motion(&h, 60));
+        let head = vec![Effector { joint: joint(&h, "skullbase"), offset_m: DVec3::ZERO, orientation: true }];
+        let (_, note) = fit(&data, &h, head, UpAxis::Z, ModelKind::default(), true, Vec::new()).expect("fit");
+        assert_eq!(note, None);
     }
 }

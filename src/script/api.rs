@@ -696,6 +696,7 @@ pub static PRIOR_KEYS: &[(&str, &str, &str)] = &[
     ("contacts", "boolean", "hold the feet the prior finds planted at level priority, moving only the leg joints no sensor depends on (default true; see docs/prior.md)"),
     ("free_joints", "boolean", "set the joints no other constraint depends on to the prediction before the solve (default true)"),
     ("free_spread", "number", "with free_joints: a free joint whose predicted angle is spread by s degrees among the neighbours takes exp(-(s/free_spread)^2) of it (default 0: all of it; see docs/prior.md)"),
+    ("mirror", "boolean", "also search the mirror image of every clip, left and right swapped, where the skeleton is symmetric (default false; see docs/prior.md)"),
 ];
 
 /// Keys of `solver(options)`: (key, Lua type, doc).

@@ -45,7 +45,7 @@ impl Declarations {
         Ok(Value::Unit)
     }
 
-    /// `prior([#{ priority, weight, model, k, lambda, smoothing, contacts, free_joints, free_spread }])`: what the session's
+    /// `prior([#{ priority, weight, model, k, lambda, smoothing, contacts, free_joints, free_spread, mirror }])`: what the session's
     /// prior (if it has one) should do; the last call wins.
     pub fn prior_opts(&mut self, a: &Args) -> HostResult {
         use crate::prior::{ModelKind, PriorRequest};
@@ -90,6 +90,10 @@ impl Declarations {
                     "free_spread" => match v.as_f64() {
                         Some(x) if x.is_finite() && (0.0..=180.0).contains(&x) => r.free_spread_rad = x.to_radians(),
                         _ => return Err(bad("a number of degrees from 0 to 180")),
+                    },
+                    "mirror" => match v {
+                        Value::Bool(b) => r.mirror = *b,
+                        _ => return Err(bad("true or false")),
                     },
                     _ => {
                         let hint = did_you_mean(key, crate::script::api::PRIOR_KEYS.iter().map(|k| k.0));

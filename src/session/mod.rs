@@ -689,6 +689,7 @@ fn update_prior(
             if let Err(e) = prior.update(skeleton, tasks, posture, locked, time_s, up, request) {
                 push_bounded((errors, dropped), format!("prior: {e}"));
             }
+            messages.extend(prior.take_notes());
         }
         (Some(_), None) if !*warned => {
             *warned = true;
