@@ -23,6 +23,9 @@ position("skullbase", #{ name: "head", priority: 3, goal: sensor("head"), tolera
 // left leg. Trunk markers say little about the arms, so the neighbours disagree there, and a joint
 // set to their blend jumps with it; each free joint takes the prediction in full only where the
 // neighbours agree within about 15 degrees (docs/prior.md, section j).
-prior(#{ free_spread: 15 });
+// mirror: true: the prior also searches its clips' mirror images, so motion the database holds on
+// the left side serves these right-side markers too; on the corpus the feet then skate less than
+// without a prior on every subject, at the same error (docs/prior.md, "Mirror images").
+prior(#{ free_spread: 15, mirror: true });
 
 posture("neutral", 0.05);
