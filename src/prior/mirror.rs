@@ -57,30 +57,32 @@ const FIT_TOLERANCE_RAD: f64 = 1e-12;
 /// How one joint's dofs are mirrored.
 #[derive(Debug, Clone, PartialEq)]
 enum JointRule {
-    /// `q*[start + k] = sign[start + k] * q[twin_start + k]` for every dof.
+    /// `q*[start + k] = sign[start + k] * q[twin_start + k]` for every rotation.
     DofByDof,
-    /// Translations dof by dof; the rotation fitted to `E_j(q*) = before * E_p(q_p) * after`.
+    /// The rotation fitted to `E_j(q*) = before * E_p(q_p) * after`.
     Fitted { before: DMat3, after: DMat3 },
 }
 
 #[derive(Debug, Clone, PartialEq)]
 struct JointMirror {
     start: usize,
-    dofs: usize,
     twin_start: usize,
     rule: JointRule,
     /// (dof index within the joint, axis) of the joint's rotations, and of its twin's.
     rotations: Vec<(usize, DVec3)>,
     twin_rotations: Vec<(usize, DVec3)>,
-    /// The translations: `v*[index] = sum_i row[i] * v_twin[index_i]` (dof indices within the joint).
-    translation: Vec<(usize, Vec<(usize, f64)>)>,
+    translation: TranslationRows,
 }
+
+/// A joint's translations: for each of its translation dofs (index within the joint), the twin's
+/// translation dofs and weights that make it, `v*[index] = sum w_i v_twin[index_i]`.
+type TranslationRows = Vec<(usize, Vec<(usize, f64)>)>;
 
 /// The mirror image of a skeleton's postures (see the module documentation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mirror {
     joints: Vec<JointMirror>,
-    /// Sign of each dof under the dof-by-dof rule (translations of fitted joints too).
+    /// Sign of each rotation dof under the dof-by-dof rule.
     sign: Vec<f64>,
     neutral: Vec<f64>,
     /// The unit normal of the mirror plane (the body's lateral axis in the neutral pose), world frame.
@@ -135,6 +137,11 @@ impl Mirror {
             if joint.dofs.iter().map(|d| d.kind).ne(twin.dofs.iter().map(|d| d.kind)) {
                 return Err(format!("{what}: their dofs are not of the same kinds in the same order"));
             }
+            for (kind, name) in [(DofKind::Rotation, "rotations"), (DofKind::Translation, "translations")] {
+                if joint.dofs.iter().filter(|d| d.kind == kind).count() > 3 {
+                    return Err(format!("{what}: more than three {name} in one joint cannot be mirrored"));
+                }
+            }
             let (start, twin_start) = (skeleton.dof_start(j), skeleton.dof_start(p));
             let mut seen_rotation = false;
             let mut dof_by_dof = true;
@@ -160,7 +167,8 @@ impl Mirror {
             // Translations: the mirrored joint's move in its parent's frame is `C_parent^T` of the
             // twin's, `sum_k v*_k b_k = C_parent^T sum_k v_k b'_k`, solved for `v*` by least
             // squares over the joint's translation axes (exact when they span the twin's image).
-            let translation = translation_map(&translations, parent_correction);
+            let translation = translation_map(&translations, parent_correction)
+                .ok_or_else(|| format!("{what}: the translations are not mirror images"))?;
             let before = rest.transpose() * parent_correction.transpose() * twin_rest;
             let constant = before * corrections[j];
             dof_by_dof &= (constant - DMat3::IDENTITY).abs().to_cols_array().iter().all(|v| *v <= EXACT);
@@ -174,7 +182,6 @@ impl Mirror {
             };
             joints.push(JointMirror {
                 start,
-                dofs: joint.dofs.len(),
                 twin_start,
                 rule: if dof_by_dof {
                     JointRule::DofByDof
@@ -244,14 +251,10 @@ impl Mirror {
 
 /// The linear map of a joint's translation dofs from its twin's (see [`Mirror::of`]): for each
 /// translation `(index, axis b_k, twin axis b'_k)`, the row of `v*_k` in terms of the twin's values.
-fn translation_map(
-    translations: &[(usize, DVec3, DVec3)],
-    parent_correction: DMat3,
-) -> Vec<(usize, Vec<(usize, f64)>)> {
+/// `None` when the joint's axes cannot make the image of one of the twin's (at most three of each,
+/// which `Mirror::of` checks).
+fn translation_map(translations: &[(usize, DVec3, DVec3)], parent_correction: DMat3) -> Option<TranslationRows> {
     let d = translations.len();
-    if d == 0 {
-        return Vec::new();
-    }
     // Normal equations of B v* = C^T B' v: (B^T B) v* = B^T C^T B' v.
     let mut normal = [[0.0; 3]; 3];
     for a in 0..d {
@@ -260,14 +263,18 @@ fn translation_map(
         }
         normal[a][a] += 1e-15;
     }
-    let mut rows: Vec<(usize, Vec<(usize, f64)>)> = translations.iter().map(|t| (t.0, Vec::with_capacity(d))).collect();
+    let mut rows: TranslationRows = translations.iter().map(|t| (t.0, Vec::with_capacity(d))).collect();
     for &(twin_index, _, twin_axis) in translations {
         let image = parent_correction.transpose() * twin_axis;
         let mut right = [0.0; 3];
         for a in 0..d {
             right[a] = translations[a].1.dot(image);
         }
-        let column = solve_small(&normal, &right, d).unwrap_or([0.0; 3]);
+        let column = solve_small(&normal, &right, d)?;
+        let made: DVec3 = (0..d).map(|a| translations[a].1 * column[a]).sum();
+        if (made - image).length() > 1e-6 {
+            return None;
+        }
         for a in 0..d {
             // Axes that map onto each other give coefficients of 0 or 1 up to rounding: exact ones
             // keep a mirror of a mirror bit-identical.
@@ -277,7 +284,7 @@ fn translation_map(
             }
         }
     }
-    rows
+    Some(rows)
 }
 
 /// Fits the rotation dofs `rotations` (index within the joint from `start`, local axis) of one
@@ -621,5 +628,15 @@ mod tests {
         .expect("rig");
         let why = Mirror::of(&crossed).expect_err("twins under joints that are not twins");
         assert!(why.contains("LeftHand") && why.contains("not twins"), "{why}");
+        // Four rotations in one joint (a hand-written skeleton file may have them).
+        let four = || vec![Dof::rot_x(None), Dof::rot_y(None), Dof::rot_z(None), Dof::rot_x(None)];
+        let many = Skeleton::new(vec![
+            JointSpec::root("Hips").with_dofs(Dof::free_root()),
+            JointSpec::child("LeftArm", "Hips", DVec3::new(0.2, 0.3, 0.0)).with_dofs(four()),
+            JointSpec::child("RightArm", "Hips", DVec3::new(-0.2, 0.3, 0.0)).with_dofs(four()),
+        ])
+        .expect("rig");
+        let why = Mirror::of(&many).expect_err("four rotations");
+        assert!(why.contains("LeftArm") && why.contains("more than three rotations"), "{why}");
     }
 }
