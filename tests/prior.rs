@@ -22,15 +22,18 @@ fn dof(s: &Skeleton, joint: &str, k: usize) -> usize {
     s.dof_range(s.joint_index(joint).expect(joint)).start + k
 }
 
+/// The root's translation dof along the skeleton's up axis (the body's height).
+fn vertical_root_translation(s: &Skeleton) -> usize {
+    let up = s.up.vector();
+    s.dof_range(s.root())
+        .find(|&i| s.dof(i).kind == DofKind::Translation && s.dof(i).axis.dot(up) > 0.9)
+        .expect("a vertical root translation")
+}
+
 /// A squat-and-reach exercise on the humanoid: knees and hips bend and the body lowers while the arms
 /// swing; `phase` shifts it in time (the truth clips below use phases the prior never saw).
 fn exercise(s: &Skeleton, frames: usize, rate_hz: f64, phase: f64) -> Vec<Posture> {
-    let root = s.root();
-    let up = s.up.vector();
-    let lift = s
-        .dof_range(root)
-        .find(|&i| s.dof(i).kind == DofKind::Translation && s.dof(i).axis.dot(up) > 0.9)
-        .expect("a vertical root translation");
+    let lift = vertical_root_translation(s);
     (0..frames)
         .map(|f| {
             let t = f as f64 / rate_hz + phase;
@@ -199,6 +202,18 @@ fn the_prior_fills_in_what_the_trackers_leave_free_and_keeps_their_levels() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A copy of `vr_three_point.rhai` whose prior call is `call`, in a fresh temporary directory named
+/// after `tag` (returned, for the caller to remove).
+fn vr_variant(tag: &str, call: &str) -> (PathBuf, PathBuf) {
+    let text = std::fs::read_to_string(project().join("scripts/vr_three_point.rhai")).expect("recipe");
+    assert!(text.contains("prior(#{});"), "vr_three_point.rhai calls prior(#{{}})");
+    let dir = std::env::temp_dir().join(format!("primo_prior_{tag}_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join(format!("vr_{tag}.rhai"));
+    std::fs::write(&path, text.replace("prior(#{});", call)).expect("write");
+    (dir, path)
+}
+
 fn corpus() -> Option<PathBuf> {
     let d = project().join("../shared/data/corpus/ccrig");
     if d.is_dir() {
@@ -235,12 +250,7 @@ fn a_prior_of_other_subjects_halves_the_error_on_a_real_walk() {
         .prioritized;
     // The same recipe with the feet left unheld, on another walk of subject 07: on cmu_07_01 the
     // default blend of 64 neighbours already skates little, held or not (0.69 and 0.67 m/s).
-    let text = std::fs::read_to_string(&recipe).expect("recipe");
-    assert!(text.contains("prior(#{});"), "vr_three_point.rhai calls prior(#{{}})");
-    let dir = std::env::temp_dir().join(format!("primo_prior_contacts_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let unheld_recipe = dir.join("vr_unheld.rhai");
-    std::fs::write(&unheld_recipe, text.replace("prior(#{});", "prior(#{ contacts: false });")).expect("write");
+    let (dir, unheld_recipe) = vr_variant("contacts", "prior(#{ contacts: false });");
     let walk = primo::recordings::bvh::read_bvh(&corpus_dir.join("cmu_07_03_ccrig.bvh"), 0.01).expect("walk");
     let with_prior = EvalOptions { prior: Some(data), ..base.clone() };
     let held = eval::evaluate(&walk, &recipe, &dirs, &with_prior).expect("held").prioritized;
@@ -363,12 +373,7 @@ fn the_corpus_rig_mirrors_joint_for_twin_on_real_frames() {
 /// A lunge to one side: that side's knee and hip bend while its arm reaches forward and the body
 /// lowers; the other side stands.
 fn lunge(s: &Skeleton, frames: usize, rate_hz: f64, side: &str, phase: f64) -> Vec<Posture> {
-    let root = s.root();
-    let up = s.up.vector();
-    let lift = s
-        .dof_range(root)
-        .find(|&i| s.dof(i).kind == DofKind::Translation && s.dof(i).axis.dot(up) > 0.9)
-        .expect("a vertical root translation");
+    let lift = vertical_root_translation(s);
     (0..frames)
         .map(|f| {
             let t = f as f64 / rate_hz + phase;
@@ -393,12 +398,7 @@ fn mirror_images_serve_the_other_side() {
     let data = Arc::new(PriorData::from_clips(&s, clips, "test"));
     let truth = MotionClip { skeleton: s.clone(), postures: lunge(&s, 240, 60.0, "r", 0.4), rate_hz: 60.0 };
     let recipe = project().join("scripts/vr_three_point.rhai");
-    let text = std::fs::read_to_string(&recipe).expect("recipe");
-    assert!(text.contains("prior(#{});"), "vr_three_point.rhai calls prior(#{{}})");
-    let dir = std::env::temp_dir().join(format!("primo_prior_mirror_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let mirrored_recipe = dir.join("vr_mirror.rhai");
-    std::fs::write(&mirrored_recipe, text.replace("prior(#{});", "prior(#{ mirror: true });")).expect("write");
+    let (dir, mirrored_recipe) = vr_variant("mirror", "prior(#{ mirror: true });");
     let dirs = [project().join("scripts")];
     let options = EvalOptions { sensors: VR_SENSORS.into(), prior: Some(data), ..EvalOptions::default() };
     let plain = eval::evaluate(&truth, &recipe, &dirs, &options).expect("as recorded").prioritized;
