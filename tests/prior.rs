@@ -336,16 +336,12 @@ fn a_session_fits_its_prior_before_the_first_frame() {
     assert!(prior.is_fitted() && prior.queries == 0, "fitted before any frame");
 }
 
-/// The corpus rig's bones carry their own frames (its zero pose is no standing pose), so most of its
-/// joints are mirrored by a fit: the mirror image of real frames must still be the reflection of
-/// the body, joint for twin, in world positions and rotations.
-#[test]
-fn the_corpus_rig_mirrors_joint_for_twin_on_real_frames() {
-    let Some(corpus_dir) = corpus() else { return };
-    let clip = primo::recordings::bvh::read_bvh(&corpus_dir.join("cmu_07_01_ccrig.bvh"), 0.01).expect("clip");
+/// Mirrors every fifth frame of `clip` and returns the worst distance (m) of a mirrored joint from
+/// its twin's reflection (relative to the root) and the worst rotation-matrix entry off `M R_p C_j`,
+/// with the number of joints mirrored by a fit.
+fn mirror_errors(clip: &MotionClip) -> (f64, f64, usize) {
     let s = &clip.skeleton;
-    let mirror = primo::prior::mirror::Mirror::of(s).expect("the corpus rig is symmetric");
-    assert!(mirror.fitted_joints() > 0, "the rig's bone frames need the fit");
+    let mirror = primo::prior::mirror::Mirror::of(s).expect("a symmetric skeleton");
     let m = mirror.reflection();
     let root = s.root();
     let (mut fk, mut fk_mirrored) = (primo::kinematics::FkBuffer::new(s), primo::kinematics::FkBuffer::new(s));
@@ -365,9 +361,28 @@ fn the_corpus_rig_mirrors_joint_for_twin_on_real_frames() {
         }
         previous = Some(mirrored);
     }
-    eprintln!("cmu_07_01 mirrored: worst joint {worst_m:.2e} m, worst rotation entry {worst_rotation:.2e}");
-    // Positions carry the rig's own left-right differences of bone length (a few millimetres).
-    assert!(worst_m < 0.01 && worst_rotation < 1e-6, "{worst_m} m, {worst_rotation}");
+    (worst_m, worst_rotation, mirror.fitted_joints())
+}
+
+/// The corpus rig's bones carry their own frames (its zero pose is no standing pose, so most of its
+/// joints are mirrored by a fit) and CMU's ASF skeleton has per-bone axes and side letters fused to
+/// its names (`lfemur`): the mirror image of real frames must still be the reflection of the body,
+/// joint for twin, in world rotations exactly and in positions up to the skeleton's own asymmetry.
+#[test]
+fn real_rigs_mirror_joint_for_twin_on_real_frames() {
+    let Some(corpus_dir) = corpus() else { return };
+    let rig = primo::recordings::bvh::read_bvh(&corpus_dir.join("cmu_07_01_ccrig.bvh"), 0.01).expect("clip");
+    let amc_dir = project().join("../shared/data/corpus/cmu_amc");
+    let asf =
+        primo::recordings::asf::read_asf_amc(&amc_dir.join("01.asf"), &amc_dir.join("01_02.amc")).expect("asf/amc");
+    // Positions carry each skeleton's own left-right differences: the game rig's bone lengths differ
+    // by a millimetre or so; the ASF skeleton, measured on the performer, is asymmetric by up to
+    // 2.9 cm in its own zero pose (the left shoulder against the right's reflection).
+    for (name, clip, position_bound_m) in [("cmu_07_01 (game rig)", rig, 0.01), ("01_02.amc (CMU ASF)", asf, 0.05)] {
+        let (worst_m, worst_rotation, fitted) = mirror_errors(&clip);
+        eprintln!("{name} mirrored: {fitted} joints fitted, worst joint {worst_m:.2e} m, worst rotation entry {worst_rotation:.2e}");
+        assert!(worst_m < position_bound_m && worst_rotation < 1e-6, "{name}: {worst_m} m, {worst_rotation}");
+    }
 }
 
 /// A lunge to one side: that side's knee and hip bend while its arm reaches forward and the body

@@ -50,6 +50,8 @@ const EXACT: f64 = 1e-9;
 /// dofs mean (it catches a wrong pairing).
 const OFFSET_SHARE: f64 = 0.25;
 const OFFSET_SLACK_M: f64 = 0.01;
+/// Largest angle between the estimated lateral axis and a coordinate axis for the axis to be taken.
+const SNAP_RAD: f64 = 0.0873;
 /// Gauss-Newton of a fitted joint: iterations, and the rotation error (radians) that ends them.
 const FIT_ITERATIONS: usize = 30;
 const FIT_TOLERANCE_RAD: f64 = 1e-12;
@@ -95,8 +97,24 @@ pub struct Mirror {
 impl Mirror {
     /// The mirror of `skeleton`, or why it has none.
     pub fn of(skeleton: &Skeleton) -> Result<Mirror, String> {
-        let pair = pairs(skeleton)?;
+        // The pose the mirror is taken about: the neutral (standing) pose, unless the zero pose
+        // mirrors every joint exactly, dof by dof, and the neutral pose does not: that is a rig
+        // authored symmetric in its zero pose (an ASF skeleton, whose neutral pose comes from a
+        // performer's frame and leans with them).
         let neutral = skeleton.neutral();
+        let by_neutral = Self::about(skeleton, &neutral);
+        if by_neutral.as_ref().is_ok_and(|m| m.fitted_joints() == 0) {
+            return by_neutral;
+        }
+        match Self::about(skeleton, &vec![0.0; skeleton.dof_count()]) {
+            Ok(zero) if zero.fitted_joints() == 0 => Ok(zero),
+            _ => by_neutral,
+        }
+    }
+
+    fn about(skeleton: &Skeleton, reference: &[f64]) -> Result<Mirror, String> {
+        let pair = pairs(skeleton)?;
+        let neutral = reference.to_vec();
         let mut fk = FkBuffer::new(skeleton);
         forward_kinematics(skeleton, &Posture { q: neutral.clone() }, &mut fk);
 
@@ -109,6 +127,13 @@ impl Mirror {
             }
         }
         let lateral = dominant_direction(scatter).ok_or("no left and right joints apart from each other")?;
+        // Skeletons are authored with the lateral axis along a coordinate axis; a performer's
+        // asymmetry tilts the estimate by a degree or two, and a tilted plane would bend the
+        // mirrored spine, so an estimate within SNAP_RAD of an axis is that axis.
+        let lateral = [DVec3::X, DVec3::Y, DVec3::Z]
+            .into_iter()
+            .find(|a| lateral.dot(*a).abs() >= SNAP_RAD.cos())
+            .unwrap_or(lateral);
         let reflection = DMat3::IDENTITY - 2.0 * outer(lateral, lateral);
         let corrections: Vec<DMat3> = (0..skeleton.joint_count())
             .map(|j| fk.joint_rotation(pair[j]).transpose() * reflection * fk.joint_rotation(j))
@@ -369,14 +394,17 @@ fn outer(a: DVec3, b: DVec3) -> DMat3 {
 
 /// `pair[j]`: the twin of joint `j` on the other side, or `j` for a joint with no side. A twin is
 /// found by swapping a side word in the joint's name or in one of its aliases ("l"/"r" as a word,
-/// "Left"/"Right" and their cases), so `l_hip`, `CC_Base_L_Thigh`, `LeftUpLeg`, `thigh.L` and a CMU
-/// `lfemur` (through its H-Anim alias `l_hip`) all pair.
+/// "Left"/"Right" and their cases), or a leading side letter where the swapped name exists, so
+/// `l_hip`, `CC_Base_L_Thigh`, `LeftUpLeg`, `thigh.L` and CMU's `lfemur` and `lhipjoint` all pair.
 fn pairs(skeleton: &Skeleton) -> Result<Vec<usize>, String> {
     let mut pair: Vec<usize> = (0..skeleton.joint_count()).collect();
     for (j, joint) in skeleton.joints().iter().enumerate() {
+        // Side words first; then a side letter fused to the name (CMU's `lfemur`, `rhipjoint`),
+        // taken only when the other side's name exists.
         let twin = std::iter::once(&joint.name)
             .chain(&joint.aliases)
             .filter_map(|name| swap_side(name))
+            .chain(swap_first_letter(&joint.name))
             .filter_map(|name| skeleton.joint_index(&name))
             .find(|&t| t != j);
         if let Some(t) = twin {
@@ -461,6 +489,19 @@ fn swap_side(name: &str) -> Option<String> {
     swapped.then_some(out)
 }
 
+/// `name` with a leading side letter swapped (`lfemur` to `rfemur`), when it starts with one.
+fn swap_first_letter(name: &str) -> Option<String> {
+    let mut chars = name.chars();
+    let twin = match chars.next()? {
+        'l' => 'r',
+        'r' => 'l',
+        'L' => 'R',
+        'R' => 'L',
+        _ => return None,
+    };
+    Some(std::iter::once(twin).chain(chars).collect())
+}
+
 /// The unit eigenvector of the largest eigenvalue of a symmetric positive semi-definite matrix, by
 /// power iteration (three dimensions, a clear gap when the body has a lateral axis at all).
 fn dominant_direction(scatter: DMat3) -> Option<DVec3> {
@@ -502,6 +543,18 @@ mod tests {
         for name in ["RL_BoneRoot", "Hips", "Spine01", "lowerback", "skullbase"] {
             assert_eq!(swap_side(name), None, "{name}");
         }
+        // CMU's fused side letters pair only where the other side's joint exists.
+        let cmu = Skeleton::new(vec![
+            JointSpec::root("root").with_dofs(Dof::free_root()),
+            JointSpec::child("lowerback", "root", DVec3::new(0.0, 0.0, 0.1)),
+            JointSpec::child("lfemur", "root", DVec3::new(0.1, 0.0, -0.1)),
+            JointSpec::child("rfemur", "root", DVec3::new(-0.1, 0.0, -0.1)),
+        ])
+        .expect("skeleton");
+        let pair = pairs(&cmu).expect("pairs");
+        let index = |n: &str| cmu.joint_index(n).expect(n);
+        assert_eq!(pair[index("lfemur")], index("rfemur"));
+        assert_eq!(pair[index("lowerback")], index("lowerback"), "no 'rowerback' to pair with");
     }
 
     /// The defining property: forward kinematics of the mirrored posture is the reflection of the
