@@ -86,7 +86,9 @@ pub struct Mirror {
     joints: Vec<JointMirror>,
     /// Sign of each rotation dof under the dof-by-dof rule.
     sign: Vec<f64>,
-    neutral: Vec<f64>,
+    /// The pose the mirror is taken about (it mirrors onto itself); a clip's first frame starts
+    /// the fitted joints' solves from it.
+    reference: Vec<f64>,
     /// The unit normal of the mirror plane (the body's lateral axis in the neutral pose), world frame.
     pub lateral: DVec3,
     /// `C_j` of every joint (see the module documentation).
@@ -114,9 +116,8 @@ impl Mirror {
 
     fn about(skeleton: &Skeleton, reference: &[f64]) -> Result<Mirror, String> {
         let pair = pairs(skeleton)?;
-        let neutral = reference.to_vec();
         let mut fk = FkBuffer::new(skeleton);
-        forward_kinematics(skeleton, &Posture { q: neutral.clone() }, &mut fk);
+        forward_kinematics(skeleton, &Posture { q: reference.to_vec() }, &mut fk);
 
         // The lateral axis: the dominant direction between twins (sign-free, so no side is needed).
         let mut scatter = DMat3::ZERO;
@@ -218,7 +219,7 @@ impl Mirror {
                 translation,
             });
         }
-        Ok(Mirror { joints, sign, neutral, lateral, corrections, twins: pair })
+        Ok(Mirror { joints, sign, reference: reference.to_vec(), lateral, corrections, twins: pair })
     }
 
     /// The joint on the other side of `joint` (itself on the midline).
@@ -243,13 +244,13 @@ impl Mirror {
     }
 
     /// The mirror image of posture values `q` (skeleton order). `previous`, the mirror image of the
-    /// clip's previous frame, starts the fitted joints' solves (else the neutral pose does), so that
+    /// clip's previous frame, starts the fitted joints' solves (else the reference pose does), so that
     /// a clip's mirrored angles stay on one branch from frame to frame.
     ///
     /// # Panics
     /// When `q` (or `previous`) holds fewer values than the skeleton has dofs.
     pub fn apply(&self, q: &[f64], previous: Option<&[f64]>) -> Vec<f64> {
-        let mut out = previous.map_or_else(|| self.neutral.clone(), <[f64]>::to_vec);
+        let mut out = previous.map_or_else(|| self.reference.clone(), <[f64]>::to_vec);
         for joint in &self.joints {
             for (k, row) in &joint.translation {
                 out[joint.start + k] = row.iter().map(|&(i, w)| w * q[joint.twin_start + i]).sum();
@@ -317,15 +318,19 @@ fn translation_map(translations: &[(usize, DVec3, DVec3)], parent_correction: DM
 /// error in the joint's frame, damped against gimbal lock). Joints of fewer than three rotations
 /// get the nearest rotation they can make.
 fn fit_rotation(rotations: &[(usize, DVec3)], target: DMat3, start: usize, q: &mut [f64]) {
-    let d = rotations.len();
+    // At most three rotations (`Mirror::of` refuses more): fixed arrays, as this runs for every
+    // fitted joint of every database frame.
+    let d = rotations.len().min(3);
     if d == 0 {
         return;
     }
     for _ in 0..FIT_ITERATIONS {
+        let mut factors = [DMat3::IDENTITY; 3];
+        for (f, &(k, axis)) in factors.iter_mut().zip(&rotations[..d]) {
+            *f = DMat3::from_axis_angle(axis, q[start + k]);
+        }
         // Suffix products: after[k] = Rot_(k+1) ... Rot_(d-1).
-        let factors: Vec<DMat3> =
-            rotations.iter().map(|&(k, axis)| DMat3::from_axis_angle(axis, q[start + k])).collect();
-        let mut after = vec![DMat3::IDENTITY; d];
+        let mut after = [DMat3::IDENTITY; 3];
         for k in (0..d - 1).rev() {
             after[k] = factors[k + 1] * after[k + 1];
         }
@@ -336,7 +341,10 @@ fn fit_rotation(rotations: &[(usize, DVec3)], target: DMat3, start: usize, q: &m
             return;
         }
         // Body-frame Jacobian column of dof k: its axis carried through the rotations after it.
-        let columns: Vec<DVec3> = (0..d).map(|k| after[k].transpose() * rotations[k].1).collect();
+        let mut columns = [DVec3::ZERO; 3];
+        for k in 0..d {
+            columns[k] = after[k].transpose() * rotations[k].1;
+        }
         let mut normal = [[0.0; 3]; 3];
         let mut right = [0.0; 3];
         for a in 0..d {
@@ -347,7 +355,7 @@ fn fit_rotation(rotations: &[(usize, DVec3)], target: DMat3, start: usize, q: &m
             right[a] = columns[a].dot(error);
         }
         let Some(step) = solve_small(&normal, &right, d) else { return };
-        for (k, &(index, _)) in rotations.iter().enumerate() {
+        for (k, &(index, _)) in rotations[..d].iter().enumerate() {
             q[start + index] += step[k];
         }
     }
@@ -502,24 +510,17 @@ fn swap_first_letter(name: &str) -> Option<String> {
     Some(std::iter::once(twin).chain(chars).collect())
 }
 
-/// The unit eigenvector of the largest eigenvalue of a symmetric positive semi-definite matrix, by
-/// power iteration (three dimensions, a clear gap when the body has a lateral axis at all).
+/// The unit eigenvector of the largest eigenvalue of a symmetric positive semi-definite matrix, or
+/// `None` for a zero (or non-finite) one.
 fn dominant_direction(scatter: DMat3) -> Option<DVec3> {
-    let scale = scatter.to_cols_array().iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    if scale.is_nan() || scale <= 0.0 {
+    let m = nalgebra::Matrix3::from_column_slice(&scatter.to_cols_array());
+    if !m.iter().all(|v| v.is_finite()) || m.amax() <= 0.0 {
         return None;
     }
-    let mut v = [scatter.x_axis, scatter.y_axis, scatter.z_axis]
-        .into_iter()
-        .max_by(|a, b| a.length().total_cmp(&b.length()))?;
-    for _ in 0..200 {
-        let next = scatter * v;
-        if next.length() <= 0.0 {
-            return None;
-        }
-        v = next.normalize();
-    }
-    Some(v)
+    let eigen = m.symmetric_eigen();
+    let largest = eigen.eigenvalues.imax();
+    let v = eigen.eigenvectors.column(largest);
+    Some(DVec3::new(v[0], v[1], v[2]).normalize())
 }
 
 #[cfg(test)]

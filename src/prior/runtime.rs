@@ -131,6 +131,9 @@ pub struct PriorRuntime {
     model_kind: ModelKind,
     /// Whether the fitted database holds the clips' mirror images.
     mirrored: bool,
+    /// The clips with their mirror images, for the skeleton of that id (`None`: it has no mirror),
+    /// kept so that a refit for other sensors does not mirror the database again.
+    with_mirror: Option<(u64, Option<Arc<PriorData>>)>,
     /// What the session should tell the user once (a mirror the skeleton cannot have).
     notes: Vec<String>,
     /// The attraction to the predicted posture, and its reference (every degree of freedom).
@@ -177,6 +180,7 @@ impl PriorRuntime {
             skeleton_id: skeleton.id(),
             model_kind: ModelKind::default(),
             mirrored: false,
+            with_mirror: None,
             notes: Vec::new(),
             posture_task: None,
             reference: Vec::new(),
@@ -291,9 +295,8 @@ impl PriorRuntime {
         if refit {
             let key = sensed.iter().map(key_of).collect();
             let effectors: Vec<Effector> = sensed.iter().map(|s| s.0).collect();
-            let (fitted, note) = fit(&self.data, skeleton, effectors, up, request.model, request.mirror, key)?;
-            self.fitted = Some(fitted);
-            self.notes.extend(note);
+            let data = if request.mirror { self.mirrored_database(skeleton) } else { self.data.clone() };
+            self.fitted = Some(fit(&data, skeleton, effectors, up, request.model, key)?);
             self.skeleton_id = skeleton.id();
             self.model_kind = request.model;
             self.mirrored = request.mirror;
@@ -304,6 +307,29 @@ impl PriorRuntime {
             self.reference_floor_m = None;
         }
         Ok(())
+    }
+
+    /// The prior's clips with their mirror images appended, mirrored once per skeleton; the clips
+    /// as recorded, with a note for the user, where the skeleton has no mirror.
+    fn mirrored_database(&mut self, skeleton: &Skeleton) -> Arc<PriorData> {
+        if !matches!(&self.with_mirror, Some((id, _)) if *id == skeleton.id()) {
+            let images = match super::mirror::Mirror::of(skeleton) {
+                Ok(mirror) => Some(Arc::new(with_mirror_images(&self.data, &mirror))),
+                Err(why) => {
+                    self.notes.push(format!(
+                        "prior(#{{ mirror: true }}): skeleton '{}' has no mirror image ({why}); the prior searches \
+                         the clips as recorded",
+                        skeleton.name
+                    ));
+                    None
+                }
+            };
+            self.with_mirror = Some((skeleton.id(), images));
+        }
+        match &self.with_mirror {
+            Some((_, Some(data))) => data.clone(),
+            _ => self.data.clone(),
+        }
     }
 
     /// One frame (see the module documentation). `posture` is the one the previous frame left,
@@ -834,39 +860,22 @@ fn keep_heading(target: DQuat, current: DQuat, up: DVec3) -> DQuat {
     DQuat::from_rotation_arc(from.normalize(), to.normalize()) * target
 }
 
-/// Computes the database's features and targets for these effectors on `skeleton` (with the
-/// clips' mirror images when `mirror` is asked for and the skeleton has one) and fits the model;
-/// returns it with a note when the mirror was asked for and refused.
-#[allow(clippy::too_many_arguments)]
+/// Computes the database's features and targets for these effectors on `skeleton` and fits the model.
 fn fit(
     data: &PriorData,
     skeleton: &Skeleton,
     effectors: Vec<Effector>,
     world_up: UpAxis,
     kind: ModelKind,
-    mirror: bool,
     key: Vec<(usize, [u64; 3], bool)>,
-) -> Result<(Fitted, Option<String>), String> {
+) -> Result<Fitted, String> {
     let session = FeatureLayout::new(skeleton, effectors.clone(), world_up.vector()).ok_or("no sensed effector")?;
     // The database is in the frame its motion was recorded in (its own up axis).
     let db = FeatureLayout::new(skeleton, effectors, data.header.up.vector()).ok_or("no sensed effector")?;
     let targets = TargetLayout::new(skeleton);
-    let mut note = None;
-    let with_mirror;
-    let data = match mirror.then(|| super::mirror::Mirror::of(skeleton)) {
-        Some(Ok(m)) => {
-            with_mirror = with_mirror_images(data, &m);
-            &with_mirror
-        }
-        Some(Err(why)) => {
-            note = Some(format!("prior(#{{ mirror: true }}): skeleton '{}' has no mirror image ({why}); the prior searches the clips as recorded", skeleton.name));
-            data
-        }
-        None => data,
-    };
     let (features, values) = database(data, skeleton, &db, &targets);
     let model = Model::fit(kind, &features, db.dims(), values, targets.len)?;
-    Ok((Fitted { key, layout: session, targets, model }, note))
+    Ok(Fitted { key, layout: session, targets, model })
 }
 
 /// `data` with the mirror image of every clip appended (same subject, the name marked).
@@ -1337,7 +1346,7 @@ mod tests {
     }
 
     #[test]
-    fn a_mirror_the_skeleton_cannot_have_is_a_note_not_an_error() {
+    fn a_mirror_the_skeleton_cannot_have_is_a_note_said_once() {
         use crate::skeleton::{Dof, JointSpec};
         let s = Skeleton::new(vec![
             JointSpec::root("Hips").with_dofs(Dof::free_root()),
@@ -1352,18 +1361,28 @@ mod tests {
                 p
             })
             .collect();
-        let data = prior_of(&s, &clip);
-        let head = vec![Effector { joint: joint(&s, "Head"), offset_m: DVec3::ZERO, orientation: true }];
-        let (_, note) = fit(&data, &s, head.clone(), UpAxis::Z, ModelKind::default(), true, Vec::new()).expect("fit");
-        let note = note.expect("a note");
-        assert!(note.contains("no mirror image") && note.contains("no joint has a left or right twin"), "{note}");
-        let (_, note) = fit(&data, &s, head, UpAxis::Z, ModelKind::default(), false, Vec::new()).expect("fit");
-        assert_eq!(note, None);
-        // The humanoid has one.
+        let mut prior = PriorRuntime::new(prior_of(&s, &clip), &s).expect("runtime");
+        let head: Sensed =
+            (Effector { joint: joint(&s, "Head"), offset_m: DVec3::ZERO, orientation: true }, None, None);
+        let mirror = PriorRequest { mirror: true, ..PriorRequest::default() };
+        prior.fit_for(&[head], &s, UpAxis::Z, &mirror).expect("fit");
+        let notes = prior.take_notes();
+        assert!(
+            notes.len() == 1
+                && notes[0].contains("no mirror image")
+                && notes[0].contains("no joint has a left or right twin"),
+            "{notes:?}"
+        );
+        // A refit for another model keeps what was found of the mirror: no second note.
+        let other = PriorRequest { model: ModelKind::Knn { k: 8 }, ..mirror.clone() };
+        prior.fit_for(&[head], &s, UpAxis::Z, &other).expect("refit");
+        assert!(prior.is_fitted() && prior.take_notes().is_empty());
+        // The humanoid has a mirror: no note.
         let h = default_humanoid().expect("humanoid");
-        let data = prior_of(&h, &motion(&h, 60));
-        let head = vec![Effector { joint: joint(&h, "skullbase"), offset_m: DVec3::ZERO, orientation: true }];
-        let (_, note) = fit(&data, &h, head, UpAxis::Z, ModelKind::default(), true, Vec::new()).expect("fit");
-        assert_eq!(note, None);
+        let mut prior = PriorRuntime::new(prior_of(&h, &motion(&h, 60)), &h).expect("runtime");
+        let head: Sensed =
+            (Effector { joint: joint(&h, "skullbase"), offset_m: DVec3::ZERO, orientation: true }, None, None);
+        prior.fit_for(&[head], &h, UpAxis::Z, &mirror).expect("fit");
+        assert!(prior.take_notes().is_empty());
     }
 }
